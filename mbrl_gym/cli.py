@@ -1,0 +1,96 @@
+"""The ``mbrl-gym`` command line: thin subcommands over the library."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+
+
+def _cmd_envs(args: argparse.Namespace) -> int:
+    from dm_control import suite
+
+    from mbrl_gym.envs.task_spec import env_id, get_task_spec
+
+    rows = []
+    for domain, task in suite.ALL_TASKS:
+        if args.domain and domain != args.domain:
+            continue
+        spec = get_task_spec(f"{domain}-{task}")
+        reward = "none" if spec.reward is None else spec.reward.kind
+        rows.append(
+            {
+                "id": env_id(domain, task),
+                "obs": spec.obs_dim,
+                "act": spec.action_dim,
+                "control_dt": spec.default_control_dt,
+                "physics_dt": spec.physics_dt,
+                "steps": spec.episode_steps(),
+                "batched_reward": reward,
+            }
+        )
+    if args.json:
+        print(json.dumps(rows, indent=2))
+        return 0
+    header = f"{'id':40s} {'obs':>4s} {'act':>4s} {'control_dt':>10s} {'steps':>6s}  batched_reward"
+    print(header)
+    print("-" * len(header))
+    for r in rows:
+        steps = "inf" if r["steps"] is None else str(r["steps"])
+        print(f"{r['id']:40s} {r['obs']:4d} {r['act']:4d} {r['control_dt']:10g} {steps:>6s}  {r['batched_reward']}")
+    print(
+        f"\n{len(rows)} tasks; batched_reward: exact = dm_control's reward, dense = smooth surrogate of a"
+        " sparse one, approx = stand-in for an unobserved quantity, none = dm_control's reward only"
+    )
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    import gymnasium as gym
+    import numpy as np
+
+    import mbrl_gym  # noqa: F401  (registers the environments)
+
+    env = gym.make(f"mbrl_gym/{args.task}-v0")
+    rng = np.random.default_rng(args.seed)
+    obs, _ = env.reset(seed=args.seed)
+    info: dict = {}
+    done = False
+    while not done:
+        action = rng.uniform(env.action_space.low, env.action_space.high).astype(np.float32)
+        obs, _, terminated, truncated, info = env.step(action)
+        done = terminated or truncated
+    score, task_score = info["score"], info["task_score"]
+    print(f"{args.task}: random policy, one episode: score {score:.1f} (dm_control reward: {task_score:.1f})")
+    env.close()
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="mbrl-gym", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("envs", help="list the registered tasks with their sizes and timing")
+    p.add_argument("--domain", help="only this dm_control domain")
+    p.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    p.set_defaults(func=_cmd_envs)
+
+    p = sub.add_parser("demo", help="the main job on a small default")
+    p.add_argument("--task", default="cartpole-swingup")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=_cmd_demo)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (ValueError, FileNotFoundError) as error:
+        print(f"mbrl-gym {args.command}: error: {error}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,112 @@
+"""Batched rewards r_t = f(x_{t+1}, u_t) on flat observations, one class per domain.
+
+A reward is written once, against :func:`mbrl_gym.common.array_ops.namespace`, and evaluates on
+NumPy arrays (the environment) and on torch tensors (the planner) of shape ``[..., obs_dim]`` and
+``[..., action_dim]``, returning ``[...]`` values in [0, 1].
+
+Domains register a factory per task with :func:`register_reward`; the factory receives a
+:class:`RewardContext` (layout, action size and the dm_control physics, to read model constants
+such as target sizes) and returns a :class:`TaskReward`.
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from mbrl_gym.common.array_ops import Array, clip, is_tensor
+from mbrl_gym.envs.layout import ObservationLayout
+
+
+@dataclass(frozen=True)
+class RewardContext:
+    """What a reward factory may read to build a task's reward."""
+
+    domain: str
+    task: str
+    layout: ObservationLayout
+    action_dim: int
+    physics: Any  # dm_control Physics; read model constants only, never state.
+    dm_task: Any  # the dm_control Task instance, for per-task constants (speeds, target sizes).
+
+
+class TaskReward(abc.ABC):
+    """A reward on (next observation, action), batched over leading axes.
+
+    Attributes:
+        kind: ``"exact"`` where the value equals dm_control's reward for the same step (to float
+            rounding); ``"dense"`` for a smooth surrogate of a sparse dm_control reward (1 where
+            dm_control's is 1, falling with the distance to that goal); ``"approx"`` where
+            dm_control uses a quantity the observation lacks and a stand-in from the observation
+            replaces it.
+        description: one line on what is rewarded and how it differs from dm_control's reward.
+    """
+
+    kind: str = "exact"
+    description: str = ""
+
+    @property
+    def matches_task_reward(self) -> bool:
+        return self.kind == "exact"
+
+    def __init__(self, layout: ObservationLayout, action_dim: int):
+        self.layout = layout
+        self.obs_dim = layout.dim
+        self.action_dim = action_dim
+
+    @abc.abstractmethod
+    def compute(self, next_obs: Array, action: Array) -> Array:
+        """The formula; inputs are already checked."""
+
+    def __call__(self, next_obs: Array, action: Array) -> Array:
+        """Reward of reaching ``next_obs`` [..., obs_dim] after ``action`` [..., action_dim]."""
+        if next_obs.shape[-1:] != (self.obs_dim,):
+            raise ValueError(
+                f"reward expects observations with last dimension {self.obs_dim}, got shape {tuple(next_obs.shape)}"
+            )
+        if action.shape[-1:] != (self.action_dim,):
+            raise ValueError(
+                f"reward expects actions with last dimension {self.action_dim}, got shape {tuple(action.shape)}"
+            )
+        if is_tensor(next_obs) != is_tensor(action):
+            # Mixed inputs are a caller bug that would silently copy on every call.
+            raise TypeError("reward got one NumPy array and one torch tensor; pass both of one kind")
+        if not is_tensor(next_obs):
+            next_obs = np.asarray(next_obs, dtype=np.float64)
+            action = np.asarray(action, dtype=np.float64)
+        # Predicted observations can leave the physical manifold (a cosine of 1.2); clipping keeps
+        # every reward in [0, 1] there and changes nothing on real observations.
+        return clip(self.compute(next_obs, action), 0.0, 1.0)
+
+    def obs(self, next_obs: Array, key: str) -> Array:
+        """The entry ``key`` of a batch of flat observations."""
+        return next_obs[..., self.layout[key]]
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.kind}: {self.description})"
+
+
+RewardFactory = Callable[[RewardContext], TaskReward]
+_FACTORIES: dict[tuple[str, str], RewardFactory] = {}
+
+
+def register_reward(domain: str, *tasks: str) -> Callable[[RewardFactory], RewardFactory]:
+    """Decorator: register ``factory`` as the batched reward of ``domain``'s ``tasks``."""
+
+    def decorate(factory: RewardFactory) -> RewardFactory:
+        for task in tasks:
+            _FACTORIES[(domain, task)] = factory
+        return factory
+
+    return decorate
+
+
+def reward_factory(domain: str, task: str) -> RewardFactory | None:
+    """The registered factory of a task, or None where the task has no batched reward."""
+    from mbrl_gym.envs import tasks  # noqa: F401  (importing registers every domain's rewards)
+
+    return _FACTORIES.get((domain, task))

@@ -1,0 +1,169 @@
+"""What the rest of mbrl_gym knows about a dm_control task without holding an environment."""
+
+from __future__ import annotations
+
+import difflib
+import functools
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from dm_control import suite
+from dm_control.rl import control
+
+from mbrl_gym.envs.layout import ObservationLayout
+from mbrl_gym.envs.rewards import RewardContext, TaskReward, reward_factory
+
+NAMESPACE = "mbrl_gym"
+ENV_VERSION = 0
+
+
+def env_id(domain: str, task: str) -> str:
+    """The Gymnasium id of a suite task, e.g. ``mbrl_gym/cartpole-swingup-v0``."""
+    return f"{NAMESPACE}/{domain}-{task}-v{ENV_VERSION}"
+
+
+def parse_task_name(name: str) -> tuple[str, str]:
+    """``(domain, task)`` of a short name (``cartpole-swingup``) or a full id
+    (``mbrl_gym/cartpole-swingup-v0``); unknown names raise ``ValueError`` with suggestions."""
+    if not isinstance(name, str):
+        raise TypeError(f"task name must be a string like 'cartpole-swingup', got {name!r}")
+    short = name
+    if short.startswith(NAMESPACE + "/"):
+        short = short[len(NAMESPACE) + 1 :]
+    if short.endswith(f"-v{ENV_VERSION}"):
+        short = short[: -len(f"-v{ENV_VERSION}")]
+    known = {f"{d}-{t}": (d, t) for d, t in suite.ALL_TASKS}
+    if short in known:
+        return known[short]
+    close = difflib.get_close_matches(short, known, n=3)
+    hint = f"; did you mean {', '.join(close)}?" if close else "; run `mbrl-gym envs` for the list"
+    raise ValueError(f"unknown task {name!r} (expected '<domain>-<task>' of dm_control.suite){hint}")
+
+
+def load_dm_env(
+    domain: str, task: str, control_dt: float | None = None, seed: int | None = None
+) -> tuple[control.Environment, float]:
+    """Build a dm_control environment with the given control step; return it and its episode length (s).
+
+    The suite's own loaders fix the control step for some domains (walker, finger), so the
+    environment is rebuilt around the loader's physics and task with our control step. The
+    episode length in seconds is kept; the returned environment has no time limit of its own
+    (:class:`~mbrl_gym.envs.dmc_env.DMCEnv` counts steps itself, avoiding float step limits).
+    """
+    base = suite.load(domain, task, task_kwargs={"random": seed})
+    physics_dt = float(base.physics.timestep())
+    default_dt = float(base.control_timestep())
+    time_limit_s = float(base._step_limit) * default_dt
+    if math.isfinite(time_limit_s):
+        time_limit_s = round(time_limit_s, 9)
+    dt = default_dt if control_dt is None else float(control_dt)
+    check_control_dt(dt, physics_dt, f"{domain}-{task}")
+    env = control.Environment(base.physics, base.task, time_limit=float("inf"), n_sub_steps=round(dt / physics_dt))
+    return env, time_limit_s
+
+
+def check_control_dt(control_dt: float, physics_dt: float, name: str) -> int:
+    """Number of physics steps per control step; a clear error where it is not a whole number."""
+    if not (isinstance(control_dt, (int, float)) and math.isfinite(control_dt) and control_dt > 0):
+        raise ValueError(f"control_timestep must be a positive number of seconds, got {control_dt!r}")
+    ratio = control_dt / physics_dt
+    n = round(ratio)
+    if n < 1 or abs(ratio - n) > 1e-6 * max(1.0, ratio):
+        raise ValueError(
+            f"control_timestep={control_dt} s is not a whole multiple of {name}'s physics step "
+            f"{physics_dt} s (try {max(1, n) * physics_dt:g} s)"
+        )
+    return n
+
+
+@dataclass(frozen=True, eq=False)
+class TaskSpec:
+    """A suite task's observation layout, action bounds, timing and batched reward.
+
+    Attributes:
+        domain, task: dm_control names, e.g. ``"cartpole"``, ``"swingup"``.
+        layout: where each observation entry lies in the flat observation vector.
+        action_low, action_high: action bounds, float32 arrays of shape ``[action_dim]``.
+        physics_dt: MuJoCo time step, seconds.
+        default_control_dt: dm_control's control step, seconds.
+        time_limit_s: episode length in seconds (``inf`` for tasks without one).
+        reward: the batched reward on (next observation, action), or None where the task has none.
+    """
+
+    domain: str
+    task: str
+    layout: ObservationLayout
+    action_low: np.ndarray = field(repr=False)
+    action_high: np.ndarray = field(repr=False)
+    physics_dt: float
+    default_control_dt: float
+    time_limit_s: float
+    reward: TaskReward | None = field(repr=False)
+
+    @property
+    def name(self) -> str:
+        return f"{self.domain}-{self.task}"
+
+    @property
+    def env_id(self) -> str:
+        return env_id(self.domain, self.task)
+
+    @property
+    def obs_dim(self) -> int:
+        return self.layout.dim
+
+    @property
+    def action_dim(self) -> int:
+        return int(self.action_low.shape[0])
+
+    @property
+    def has_batched_reward(self) -> bool:
+        return self.reward is not None
+
+    def episode_steps(self, control_dt: float | None = None) -> int | None:
+        """Control steps per episode at ``control_dt`` (default dm_control's); None if unbounded."""
+        if not math.isfinite(self.time_limit_s):
+            return None
+        dt = self.default_control_dt if control_dt is None else control_dt
+        return round(self.time_limit_s / dt)
+
+
+def build_task_spec(domain: str, task: str, env: control.Environment, time_limit_s: float) -> TaskSpec:
+    """The spec of an already built dm_control environment (its reward reads the model's constants)."""
+    layout = ObservationLayout.from_spec(env.observation_spec())
+    action_spec = env.action_spec()
+    low = np.broadcast_to(np.asarray(action_spec.minimum, np.float32), action_spec.shape).copy()
+    high = np.broadcast_to(np.asarray(action_spec.maximum, np.float32), action_spec.shape).copy()
+    low.setflags(write=False)
+    high.setflags(write=False)
+    factory = reward_factory(domain, task)
+    reward = None
+    if factory is not None:
+        ctx = RewardContext(domain, task, layout, int(low.shape[0]), env.physics, env.task)
+        reward = factory(ctx)
+    return TaskSpec(
+        domain=domain,
+        task=task,
+        layout=layout,
+        action_low=low,
+        action_high=high,
+        physics_dt=float(env.physics.timestep()),
+        default_control_dt=float(env.control_timestep()),
+        time_limit_s=time_limit_s,
+        reward=reward,
+    )
+
+
+@functools.cache
+def _cached_spec(domain: str, task: str) -> TaskSpec:
+    env, time_limit_s = load_dm_env(domain, task)
+    try:
+        return build_task_spec(domain, task, env, time_limit_s)
+    finally:
+        env.close()
+
+
+def get_task_spec(name: str) -> TaskSpec:
+    """The :class:`TaskSpec` of ``name`` (``cartpole-swingup`` or ``mbrl_gym/cartpole-swingup-v0``)."""
+    return _cached_spec(*parse_task_name(name))

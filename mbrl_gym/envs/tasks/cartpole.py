@@ -1,0 +1,47 @@
+"""Cartpole: observation ``position`` = [cart x, (cos, sin) per pole], ``velocity`` = [cart, poles]."""
+
+from __future__ import annotations
+
+from dm_control.suite import cartpole as dm_cartpole
+
+from mbrl_gym.common.array_ops import Array, amin, tolerance
+from mbrl_gym.envs.rewards import RewardContext, TaskReward, register_reward
+
+
+class CartpoleReward(TaskReward):
+    """dm_control's cartpole reward (smooth or sparse), exact."""
+
+    def __init__(self, ctx: RewardContext, sparse: bool):
+        super().__init__(ctx.layout, ctx.action_dim)
+        self.sparse = sparse
+        self.cart_range = dm_cartpole.Balance._CART_RANGE
+        self.angle_cosine_range = dm_cartpole.Balance._ANGLE_COSINE_RANGE
+        self.description = (
+            "cart centred and every pole upright (sparse indicator)"
+            if sparse
+            else "upright poles, centred cart, small control and pole velocities"
+        )
+
+    def compute(self, next_obs: Array, action: Array) -> Array:
+        position = self.obs(next_obs, "position")
+        cart = position[..., 0]
+        pole_cosine = position[..., 1::2]
+        if self.sparse:
+            in_bounds = tolerance(cart, self.cart_range)
+            return in_bounds * tolerance(pole_cosine, self.angle_cosine_range).prod(-1)
+        angular_velocity = self.obs(next_obs, "velocity")[..., 1:]
+        upright = ((pole_cosine + 1) / 2).mean(-1)
+        centered = (1 + tolerance(cart, margin=2)) / 2
+        small_control = (4 + tolerance(action[..., 0], margin=1, value_at_margin=0, sigmoid="quadratic")) / 5
+        small_velocity = (1 + amin(tolerance(angular_velocity, margin=5))) / 2
+        return upright * small_control * small_velocity * centered
+
+
+@register_reward("cartpole", "swingup", "balance", "two_poles", "three_poles")
+def _smooth(ctx: RewardContext) -> TaskReward:
+    return CartpoleReward(ctx, sparse=False)
+
+
+@register_reward("cartpole", "swingup_sparse", "balance_sparse")
+def _sparse(ctx: RewardContext) -> TaskReward:
+    return CartpoleReward(ctx, sparse=True)

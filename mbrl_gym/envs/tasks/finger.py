@@ -1,0 +1,54 @@
+"""Finger: ``position`` = [proximal, distal, tip x, tip z], ``velocity`` = [proximal, distal, hinge],
+``touch`` (2); the turn tasks add ``target_position`` (2) and ``dist_to_target`` (1, signed)."""
+
+from __future__ import annotations
+
+from dm_control.suite import finger as dm_finger
+
+from mbrl_gym.common.array_ops import Array, tolerance
+from mbrl_gym.envs.rewards import RewardContext, TaskReward, register_reward
+
+
+class FingerSpinReward(TaskReward):
+    """Dense spin: 1 at hinge velocity <= -15 rad/s (dm_control's sparse goal), linear to 0 at rest.
+
+    The distance to the goal set is ``hinge_velocity + 15`` rad/s; the reward falls linearly
+    over a margin of 15 rad/s, so it equals ``clip(-hinge_velocity / 15, 0, 1)``.
+    """
+
+    kind = "dense"
+    description = "dense: 1 at hinge velocity <= -15 rad/s, falling linearly to 0 at rest"
+
+    def __init__(self, ctx: RewardContext):
+        super().__init__(ctx.layout, ctx.action_dim)
+        self.spin_velocity = dm_finger._SPIN_VELOCITY
+
+    def compute(self, next_obs: Array, action: Array) -> Array:
+        hinge_velocity = self.obs(next_obs, "velocity")[..., 2]
+        return tolerance(
+            hinge_velocity,
+            bounds=(-float("inf"), -self.spin_velocity),
+            margin=self.spin_velocity,
+            sigmoid="linear",
+            value_at_margin=0.0,
+        )
+
+
+class FingerTurnReward(TaskReward):
+    """Dense turn: 1 with the tip inside the target (dm_control's sparse goal), Gaussian in the
+    signed distance to the target surface outside it."""
+
+    kind = "dense"
+    description = "dense: 1 with the tip in the target, Gaussian in the distance to it (0.1 at 0.2 m)"
+    margin_m = 0.2
+
+    def __init__(self, ctx: RewardContext):
+        super().__init__(ctx.layout, ctx.action_dim)
+
+    def compute(self, next_obs: Array, action: Array) -> Array:
+        distance = self.obs(next_obs, "dist_to_target")[..., 0]
+        return tolerance(distance, bounds=(-float("inf"), 0.0), margin=self.margin_m)
+
+
+register_reward("finger", "spin")(FingerSpinReward)
+register_reward("finger", "turn_easy", "turn_hard")(FingerTurnReward)

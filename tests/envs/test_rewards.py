@@ -1,0 +1,159 @@
+"""Batched rewards against dm_control's own reward along random rollouts, and their contracts."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from mbrl_gym.envs import get_task_spec
+
+EXACT_TASKS = [
+    "cartpole-swingup",
+    "cartpole-balance",
+    "cartpole-swingup_sparse",
+    "cartpole-balance_sparse",
+    "cartpole-two_poles",
+    "cartpole-three_poles",
+    "walker-stand",
+    "humanoid-stand",
+    "humanoid-walk",
+    "humanoid-run",
+    "pendulum-swingup",
+    "reacher-easy",
+    "reacher-hard",
+]
+ALL_REWARD_TASKS = EXACT_TASKS + [
+    "finger-spin",
+    "finger-turn_easy",
+    "finger-turn_hard",
+    "ball_in_cup-catch",
+    "walker-walk",
+    "walker-run",
+]
+
+
+def rollout(name, steps, seed, extra=None):
+    """Random-action rollout; returns next observations, actions, dm_control rewards, extras."""
+    env = gym.make(f"mbrl_gym/{name}-v0")
+    env.action_space.seed(seed)
+    obs, _ = env.reset(seed=seed)
+    out = {"obs": [], "act": [], "task": [], "dense": [], "extra": []}
+    for _ in range(steps):
+        action = env.action_space.sample()
+        obs, _, terminated, truncated, info = env.step(action)
+        out["obs"].append(obs)
+        out["act"].append(action)
+        out["task"].append(info["task_reward"])
+        out["dense"].append(info["dense_reward"])
+        if extra is not None:
+            out["extra"].append(extra(env.unwrapped))
+        if terminated or truncated:
+            obs, _ = env.reset()
+    env.close()
+    return {k: np.asarray(v) for k, v in out.items()}
+
+
+@pytest.mark.parametrize("name", EXACT_TASKS)
+def test_exact_reward_equals_dm_control_along_random_rollouts(name):
+    spec = get_task_spec(name)
+    assert spec.reward.kind == "exact"
+    data = rollout(name, steps=150, seed=1)
+    # The env's own dense reward (computed on float64 observations) equals dm_control's.
+    np.testing.assert_allclose(data["dense"], data["task"], atol=1e-6, rtol=0)
+    # The float32 observations the env returns give the same reward to 1e-5 (rounding only).
+    np.testing.assert_allclose(spec.reward(data["obs"], data["act"]), data["task"], atol=1e-5, rtol=0)
+
+
+@pytest.mark.parametrize("name", ["walker-walk", "walker-run"])
+def test_walker_move_reward_is_dm_control_formula_given_centre_of_mass_velocity(name):
+    def com_velocity(env):
+        return env.physics.named.data.sensordata["torso_subtreelinvel"][0]
+
+    spec = get_task_spec(name)
+    assert spec.reward.kind == "approx"
+    data = rollout(name, steps=150, seed=2, extra=com_velocity)
+    exact = spec.reward.reward_given_velocity(data["obs"].astype(np.float64), data["extra"])
+    np.testing.assert_allclose(exact, data["task"], atol=1e-5, rtol=0)
+    # The observation-based stand-in differs from dm_control's reward only through the velocity.
+    assert np.max(np.abs(data["dense"] - data["task"])) < 0.5
+
+
+@pytest.mark.parametrize("name", ALL_REWARD_TASKS)
+def test_numpy_and_torch_give_the_same_batched_reward(name):
+    spec = get_task_spec(name)
+    data = rollout(name, steps=40, seed=3)
+    obs = np.stack([data["obs"], data["obs"][::-1]])  # [2, T, obs_dim]: leading batch axes
+    act = np.stack([data["act"], data["act"][::-1]])
+    expected = spec.reward(obs.astype(np.float64), act.astype(np.float64))
+    assert expected.shape == obs.shape[:2]
+    got64 = spec.reward(torch.from_numpy(obs.astype(np.float64)), torch.from_numpy(act.astype(np.float64)))
+    np.testing.assert_allclose(got64.numpy(), expected, atol=1e-12, rtol=0)
+    got32 = spec.reward(torch.from_numpy(obs), torch.from_numpy(act))
+    assert got32.dtype == torch.float32
+    np.testing.assert_allclose(got32.numpy(), expected, atol=1e-5, rtol=0)
+
+
+@pytest.mark.parametrize("name", ALL_REWARD_TASKS)
+def test_rewards_are_bounded_in_unit_interval(name):
+    spec = get_task_spec(name)
+
+    @settings(max_examples=30, deadline=None)
+    @given(
+        obs=arrays(np.float64, (8, spec.obs_dim), elements=st.floats(-50, 50)),
+        act=arrays(np.float64, (8, spec.action_dim), elements=st.floats(-1, 1)),
+    )
+    def check(obs, act):
+        r = spec.reward(obs, act)
+        assert r.shape == (8,)
+        assert np.all((r >= 0) & (r <= 1))
+
+    check()
+
+
+def test_reward_rejects_wrong_shapes_and_mixed_kinds():
+    spec = get_task_spec("cartpole-swingup")
+    with pytest.raises(ValueError, match="last dimension 5"):
+        spec.reward(np.zeros((3, 4)), np.zeros((3, 1)))
+    with pytest.raises(ValueError, match="last dimension 1"):
+        spec.reward(np.zeros((3, 5)), np.zeros((3, 2)))
+    with pytest.raises(TypeError, match="one NumPy array and one torch tensor"):
+        spec.reward(torch.zeros(3, 5), np.zeros((3, 1)))
+
+
+def test_finger_spin_dense_reward_is_one_at_goal_and_falls_with_distance():
+    spec = get_task_spec("finger-spin")
+    velocity = spec.layout["velocity"]
+    hinge = np.array([-30.0, -15.0, -10.0, -5.0, 0.0, 5.0])
+    obs = np.zeros((len(hinge), spec.obs_dim))
+    obs[:, velocity.start + 2] = hinge
+    r = spec.reward(obs, np.zeros((len(hinge), 2)))
+    # dm_control's sparse reward is 1 exactly where hinge velocity <= -15 rad/s.
+    np.testing.assert_allclose(r, [1.0, 1.0, 10 / 15, 5 / 15, 0.0, 0.0], atol=1e-12)
+
+
+def test_ball_in_cup_dense_reward_is_one_in_cup_and_falls_with_distance():
+    env = gym.make("mbrl_gym/ball_in_cup-catch-v0").unwrapped
+    env.reset(seed=0)
+    spec = env.spec_task
+    physics = env.physics
+    target_offset = physics.named.model.site_pos["target"][[0, 2]] + physics.named.model.body_pos["cup"][[0, 2]]
+    target_offset -= physics.named.model.body_pos["ball"][[0, 2]]
+    rewards, in_target = [], []
+    # Ball exactly at the target, then moved away from it along z.
+    for dz in [0.0, 0.01, 0.05, 0.1, 0.2, 0.4]:
+        qpos = physics.data.qpos.copy()
+        qpos[2:4] = qpos[0:2] + target_offset + np.array([0.0, dz])
+        with physics.reset_context():
+            physics.data.qpos[:] = qpos
+            physics.data.qvel[:] = 0
+        in_target.append(physics.in_target())  # dm_control's own test
+        obs = env.observation().astype(np.float64)
+        rewards.append(float(spec.reward(obs, np.zeros(2))))
+    assert in_target[0] == 1.0 and rewards[0] == 1.0
+    assert in_target[-1] == 0.0
+    assert all(a >= b for a, b in zip(rewards, rewards[1:], strict=False))
+    assert rewards[-1] < 0.1
+    env.close()
