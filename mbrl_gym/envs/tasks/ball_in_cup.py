@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from mbrl_gym.common.array_ops import Array, clip, norm, tolerance
+from mbrl_gym.envs.observers import BatchedFields, register_observer
 from mbrl_gym.envs.rewards import RewardContext, TaskReward, register_reward
 
 
@@ -43,3 +44,8 @@ class BallInCupReward(TaskReward):
 
 
 register_reward("ball_in_cup", "catch")(BallInCupReward)
+
+
+@register_observer("ball_in_cup", "catch", fields=("qpos", "qvel"))
+def observe(f: BatchedFields) -> dict[str, np.ndarray]:
+    return {"position": f["qpos"], "velocity": f["qvel"]}

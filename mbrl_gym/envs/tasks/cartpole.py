@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import numpy as np
 from dm_control.suite import cartpole as dm_cartpole
 
 from mbrl_gym.common.array_ops import Array, amin, tolerance
+from mbrl_gym.envs.observers import XZ, ZZ, BatchedFields, register_observer
 from mbrl_gym.envs.rewards import RewardContext, TaskReward, register_reward
 
 
@@ -45,3 +47,19 @@ def _smooth(ctx: RewardContext) -> TaskReward:
 @register_reward("cartpole", "swingup_sparse", "balance_sparse")
 def _sparse(ctx: RewardContext) -> TaskReward:
     return CartpoleReward(ctx, sparse=True)
+
+
+@register_observer(
+    "cartpole",
+    "swingup",
+    "balance",
+    "two_poles",
+    "three_poles",
+    "swingup_sparse",
+    "balance_sparse",
+    fields=("qpos", "qvel", "xmat"),
+)
+def observe(f: BatchedFields) -> dict[str, np.ndarray]:
+    # Bodies 0 and 1 are the world and the cart; the poles follow, (zz, xz) interleaved per pole.
+    poles = f["xmat"][:, 2:][:, :, [ZZ, XZ]].reshape(f["xmat"].shape[0], -1)
+    return {"position": np.concatenate([f["qpos"][:, :1], poles], axis=1), "velocity": f["qvel"]}

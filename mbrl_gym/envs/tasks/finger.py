@@ -3,9 +3,12 @@
 
 from __future__ import annotations
 
+import mujoco
+import numpy as np
 from dm_control.suite import finger as dm_finger
 
 from mbrl_gym.common.array_ops import Array, tolerance
+from mbrl_gym.envs.observers import BatchedFields, register_observer
 from mbrl_gym.envs.rewards import RewardContext, TaskReward, register_reward
 
 
@@ -52,3 +55,33 @@ class FingerTurnReward(TaskReward):
 
 register_reward("finger", "spin")(FingerSpinReward)
 register_reward("finger", "turn_easy", "turn_hard")(FingerTurnReward)
+
+
+def _xz(values: np.ndarray) -> np.ndarray:
+    return values[:, [0, 2]]
+
+
+def _observe_spin(f: BatchedFields) -> dict[str, np.ndarray]:
+    spinner = _xz(f.sensor("spinner"))
+    position = np.concatenate([f.sensor("proximal"), f.sensor("distal"), _xz(f.sensor("tip")) - spinner], axis=1)
+    velocity = np.concatenate(
+        [f.sensor("proximal_velocity"), f.sensor("distal_velocity"), f.sensor("hinge_velocity")], axis=1
+    )
+    touch = np.log1p(np.concatenate([f.sensor("touchtop"), f.sensor("touchbottom")], axis=1))
+    return {"position": position, "velocity": velocity, "touch": touch}
+
+
+def _observe_turn(f: BatchedFields) -> dict[str, np.ndarray]:
+    obs = _observe_spin(f)
+    spinner = _xz(f.sensor("spinner"))
+    target = _xz(f.sensor("target")) - spinner
+    tip = obs["position"][:, 2:4]
+    # The task resizes the target each episode: read the radius from the live model.
+    radius = f.model.site_size[mujoco.mj_name2id(f.model, mujoco.mjtObj.mjOBJ_SITE, "target"), 0]
+    obs["target_position"] = target
+    obs["dist_to_target"] = np.linalg.norm(target - tip, axis=1, keepdims=True) - radius
+    return obs
+
+
+register_observer("finger", "spin", fields=("sensordata",))(_observe_spin)
+register_observer("finger", "turn_easy", "turn_hard", fields=("sensordata",))(_observe_turn)

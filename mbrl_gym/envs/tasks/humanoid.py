@@ -3,9 +3,11 @@
 
 from __future__ import annotations
 
+import numpy as np
 from dm_control.suite import humanoid as dm_humanoid
 
 from mbrl_gym.common.array_ops import Array, norm, tolerance
+from mbrl_gym.envs.observers import ZX, ZY, ZZ, BatchedFields, register_observer
 from mbrl_gym.envs.rewards import RewardContext, TaskReward, register_reward
 
 
@@ -44,3 +46,22 @@ class HumanoidReward(TaskReward):
 
 
 register_reward("humanoid", "stand", "walk", "run")(HumanoidReward)
+
+
+@register_observer("humanoid", "stand", "walk", "run", fields=("qpos", "qvel", "xpos", "xmat", "sensordata"))
+def observe(f: BatchedFields) -> dict[str, np.ndarray]:
+    torso_frame = f.body("xmat", "torso").reshape(-1, 3, 3)
+    torso_pos = f.body("xpos", "torso")
+    extremities = [
+        np.einsum("bi,bij->bj", f.body("xpos", side + limb) - torso_pos, torso_frame)
+        for side in ("left_", "right_")
+        for limb in ("hand", "foot")
+    ]
+    return {
+        "joint_angles": f["qpos"][:, 7:],
+        "head_height": f.body("xpos", "head")[:, 2],
+        "extremities": np.concatenate(extremities, axis=1),
+        "torso_vertical": f.body("xmat", "torso")[:, [ZX, ZY, ZZ]],
+        "com_velocity": f.sensor("torso_subtreelinvel"),
+        "velocity": f["qvel"],
+    }

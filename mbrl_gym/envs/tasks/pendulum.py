@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import numpy as np
 from dm_control.suite import pendulum as dm_pendulum
 
 from mbrl_gym.common.array_ops import Array, tolerance
+from mbrl_gym.envs.observers import XZ, ZZ, BatchedFields, register_observer
 from mbrl_gym.envs.rewards import RewardContext, TaskReward, register_reward
 
 
@@ -22,3 +24,8 @@ class PendulumReward(TaskReward):
 
 
 register_reward("pendulum", "swingup")(PendulumReward)
+
+
+@register_observer("pendulum", "swingup", fields=("qvel", "xmat"))
+def observe(f: BatchedFields) -> dict[str, np.ndarray]:
+    return {"orientation": f.body("xmat", "pole")[:, [ZZ, XZ]], "velocity": f["qvel"]}

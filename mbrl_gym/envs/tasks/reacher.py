@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import numpy as np
+
 from mbrl_gym.common.array_ops import Array, norm, tolerance
+from mbrl_gym.envs.observers import BatchedFields, register_observer
 from mbrl_gym.envs.rewards import RewardContext, TaskReward, register_reward
 
 
@@ -21,3 +24,9 @@ class ReacherReward(TaskReward):
 
 
 register_reward("reacher", "easy", "hard")(ReacherReward)
+
+
+@register_observer("reacher", "easy", "hard", fields=("qpos", "qvel", "geom_xpos"))
+def observe(f: BatchedFields) -> dict[str, np.ndarray]:
+    to_target = f.geom("geom_xpos", "target")[:, :2] - f.geom("geom_xpos", "finger")[:, :2]
+    return {"position": f["qpos"], "to_target": to_target, "velocity": f["qvel"]}

@@ -3,9 +3,11 @@
 
 from __future__ import annotations
 
+import numpy as np
 from dm_control.suite import walker as dm_walker
 
 from mbrl_gym.common.array_ops import Array, tolerance
+from mbrl_gym.envs.observers import XX, XZ, BatchedFields, register_observer
 from mbrl_gym.envs.rewards import RewardContext, TaskReward, register_reward
 
 
@@ -53,3 +55,9 @@ class WalkerReward(TaskReward):
 
 
 register_reward("walker", "stand", "walk", "run")(WalkerReward)
+
+
+@register_observer("walker", "stand", "walk", "run", fields=("qvel", "xpos", "xmat"))
+def observe(f: BatchedFields) -> dict[str, np.ndarray]:
+    orientations = f["xmat"][:, 1:][:, :, [XX, XZ]].reshape(f["xmat"].shape[0], -1)
+    return {"orientations": orientations, "height": f.body("xpos", "torso")[:, 2], "velocity": f["qvel"]}
