@@ -209,10 +209,11 @@ class DMCEnv(gym.Env[np.ndarray, np.ndarray]):
         mujoco.mj_forward(model, data)
         return self.observation()
 
-    def observation(self) -> np.ndarray:
-        """The observation of the current simulator state (float32)."""
+    def observation(self, dtype: type = np.float32) -> np.ndarray:
+        """The observation of the current simulator state (float32 as ``step`` returns; pass
+        ``np.float64`` for the unrounded values)."""
         obs = self._dm_env.task.get_observation(self._dm_env.physics)
-        return self.layout.flatten(obs).astype(np.float32)
+        return self.layout.flatten(obs).astype(dtype, copy=False)
 
     # -- helpers ------------------------------------------------------------------------------------
 

@@ -6,7 +6,7 @@ import numpy as np
 from dm_control.suite import cartpole as dm_cartpole
 
 from mbrl_gym.common.array_ops import Array, amin, tolerance
-from mbrl_gym.envs.observers import XZ, ZZ, BatchedFields, register_observer
+from mbrl_gym.envs.observers import BatchedFields, register_observer
 from mbrl_gym.envs.rewards import RewardContext, TaskReward, register_reward
 
 
@@ -57,9 +57,12 @@ def _sparse(ctx: RewardContext) -> TaskReward:
     "three_poles",
     "swingup_sparse",
     "balance_sparse",
-    fields=("qpos", "qvel", "xmat"),
+    fields=("qpos", "qvel"),
 )
 def observe(f: BatchedFields) -> dict[str, np.ndarray]:
-    # Bodies 0 and 1 are the world and the cart; the poles follow, (zz, xz) interleaved per pole.
-    poles = f["xmat"][:, 2:][:, :, [ZZ, XZ]].reshape(f["xmat"].shape[0], -1)
+    # dm_control reads each pole's (zz, xz) rotation entries. The poles hinge about +y, each on
+    # the one before, so those are (cos, sin) of the summed hinge angles: computed from the
+    # state alone, which cartpole's RK4 integrator needs (its derived fields are not current).
+    angles = np.cumsum(f["qpos"][:, 1:], axis=1)
+    poles = np.stack([np.cos(angles), np.sin(angles)], axis=2).reshape(len(angles), -1)
     return {"position": np.concatenate([f["qpos"][:, :1], poles], axis=1), "velocity": f["qvel"]}

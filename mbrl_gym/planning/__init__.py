@@ -1,0 +1,23 @@
+"""Planning: the dynamics interface, the true-model dynamics, CEM over control-point plans, MPCPolicy."""
+
+from mbrl_gym.planning.cem import CEMPlanner, PlanResult
+from mbrl_gym.planning.config import PAPER_PRESETS, PlannerConfig, planner_preset
+from mbrl_gym.planning.dynamics import Dynamics, Rollout
+from mbrl_gym.planning.mpc_policy import MPCPolicy, StepDiagnostics, true_model_policy
+from mbrl_gym.planning.plans import PlanGrid
+from mbrl_gym.planning.simulator import SimulatorDynamics
+
+__all__ = [
+    "CEMPlanner",
+    "Dynamics",
+    "MPCPolicy",
+    "PAPER_PRESETS",
+    "PlanGrid",
+    "PlanResult",
+    "PlannerConfig",
+    "Rollout",
+    "SimulatorDynamics",
+    "StepDiagnostics",
+    "planner_preset",
+    "true_model_policy",
+]

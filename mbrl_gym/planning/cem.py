@@ -1,0 +1,119 @@
+"""The cross-entropy method over control-point plans (the paper's planner, after iCEM)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+
+from mbrl_gym.planning.config import PlannerConfig
+from mbrl_gym.planning.dynamics import Dynamics
+from mbrl_gym.planning.noise import colored_noise
+from mbrl_gym.planning.plans import PlanGrid
+
+TerminalValue = Callable[[torch.Tensor], torch.Tensor]
+
+
+@dataclass
+class PlanResult:
+    """One replan's outcome.
+
+    Attributes:
+        points: the chosen plan's control points ``[K, A]``.
+        predicted_rewards: its predicted reward per dynamics step ``[T]``, averaged over members.
+        predicted_return: their sum, plus the terminal value if one is used.
+        n_valid: sequences that did not diverge, out of ``n_evaluated``.
+    """
+
+    points: torch.Tensor
+    predicted_rewards: torch.Tensor
+    predicted_return: float
+    n_valid: int
+    n_evaluated: int
+
+
+class CEMPlanner:
+    """Samples plans around a mean with colored noise, scores them by rolling out the dynamics,
+    and returns the best (argmax) or the refitted elite mean.
+
+    Args:
+        dynamics: what the plans are rolled out through.
+        config: the planner settings (horizon, control points, particles, noise, ...).
+        terminal_value: optional value of the last predicted observation ``[..., obs_dim] -> [...]``,
+            added to each sequence's return (default none, as in the paper).
+        seed: seed of the planner's own random generator.
+    """
+
+    def __init__(
+        self,
+        dynamics: Dynamics,
+        config: PlannerConfig,
+        terminal_value: TerminalValue | None = None,
+        seed: int | None = 0,
+    ):
+        self.dynamics = dynamics
+        self.config = config
+        self.terminal_value = terminal_value
+        self.grid = PlanGrid(config.horizon_s, config.point_dt, dynamics.dt)
+        self.low = torch.tensor(dynamics.action_low, dtype=torch.float32)
+        self.high = torch.tensor(dynamics.action_high, dtype=torch.float32)
+        half_range = (self.high - self.low) / 2
+        # Unbounded actions (a few suite tasks) get unit-scale noise.
+        self.noise_scale = torch.where(torch.isfinite(half_range), half_range, torch.ones_like(half_range))
+        self.generator = torch.Generator().manual_seed(0 if seed is None else int(seed))
+
+    def initial_points(self) -> torch.Tensor:
+        """The plan before any information: the middle of the action bounds (0 where unbounded)."""
+        middle = (self.low + self.high) / 2
+        middle = torch.where(torch.isfinite(middle), middle, torch.zeros_like(middle))
+        return middle.expand(self.grid.n_points, -1).clone()
+
+    def plan(self, start: Any, mean: torch.Tensor | None = None) -> PlanResult:
+        """Optimise a plan from ``start`` around ``mean`` [K, A] (the warm start; default the middle)."""
+        cfg = self.config
+        mean = self.initial_points() if mean is None else mean.to(torch.float32)
+        std = torch.full_like(mean, cfg.noise_std) * self.noise_scale
+        best_points, best_rewards, best_return = mean, None, -float("inf")
+        elite_rewards = None
+        n_valid = n_evaluated = 0
+        for _ in range(cfg.n_iterations):
+            noise = colored_noise(cfg.noise_beta, cfg.n_particles, self.grid.n_points, mean.shape[1], self.generator)
+            points = mean + std * noise
+            if cfg.keep_mean:
+                points[0] = mean
+            points = torch.maximum(torch.minimum(points, self.high), self.low)
+            returns, rewards, valid = self._evaluate(start, points)
+            n_valid += int(valid.sum())
+            n_evaluated += len(valid)
+            if not valid.any():
+                continue
+            top = torch.argmax(returns)
+            if returns[top] > best_return:
+                best_return, best_points, best_rewards = float(returns[top]), points[top], rewards[top]
+            elite_index = torch.topk(returns, min(cfg.n_elites, int(valid.sum()))).indices
+            elites = points[elite_index]
+            elite_rewards = rewards[elite_index].mean(0)
+            mean = elites.mean(0)
+            if len(elites) > 1:
+                std = elites.std(0)
+        if best_rewards is None:
+            return PlanResult(mean, torch.zeros(self.grid.n_steps), float("nan"), 0, n_evaluated)
+        if cfg.argmax:
+            return PlanResult(best_points, best_rewards, best_return, n_valid, n_evaluated)
+        # The elite mean itself was not rolled out; its prediction is the elites' average.
+        return PlanResult(mean, elite_rewards, float(elite_rewards.sum()), n_valid, n_evaluated)
+
+    def _evaluate(self, start: Any, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Returns ``[N]`` (invalid: -inf), member-averaged rewards ``[N, T]`` and validity ``[N]``."""
+        actions = self.grid.actions(points)
+        with torch.inference_mode():
+            rollout = self.dynamics.rollout(start, actions)
+        rewards = rollout.rewards.to(torch.float32).mean(0)
+        returns = rewards.sum(-1)
+        if self.terminal_value is not None:
+            returns = returns + self.terminal_value(rollout.observations[:, :, -1]).to(torch.float32).mean(0)
+        valid = rollout.valid & torch.isfinite(returns)
+        returns = torch.where(valid, returns, torch.full_like(returns, -float("inf")))
+        return returns, rewards, valid

@@ -1,0 +1,291 @@
+"""Model-predictive control as a policy with Stable-Baselines3's ``predict()`` API."""
+
+from __future__ import annotations
+
+import time
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from mbrl_gym.planning.cem import CEMPlanner, TerminalValue
+from mbrl_gym.planning.config import PlannerConfig
+from mbrl_gym.planning.dynamics import Dynamics
+
+
+@dataclass
+class StepDiagnostics:
+    """What the planner expected for one executed control step, and what then happened.
+
+    Attributes:
+        predicted_reward: the plan's predicted reward for the dynamics step covering this control step.
+        predicted_return: the plan's predicted return over its horizon (at the last replan).
+        observed_reward: the task's reward of the transition that followed (known one step later).
+        planning_time_s: wall time of the replan (0 on steps that execute the existing plan).
+        replanned: whether this step replanned.
+        n_valid: non-diverged sequences at the last replan.
+    """
+
+    predicted_reward: float
+    predicted_return: float
+    planning_time_s: float
+    replanned: bool
+    n_valid: int
+    observed_reward: float | None = None
+
+    @property
+    def reward_discrepancy(self) -> float | None:
+        """Predicted minus observed reward (positive: the planner was optimistic; the paper's Fig. 6)."""
+        return None if self.observed_reward is None else self.predicted_reward - self.observed_reward
+
+
+@dataclass
+class _EnvPlan:
+    """Per-environment planning state: the current plan and how far into it we are."""
+
+    points: torch.Tensor | None = None
+    predicted_rewards: torch.Tensor | None = None
+    predicted_return: float = 0.0
+    n_valid: int = 0
+    steps_since_replan: int = 0
+    last_action: np.ndarray | None = None
+    history: list[StepDiagnostics] = field(default_factory=list)
+
+
+class MPCPolicy:
+    """CEM-MPC over a :class:`~mbrl_gym.planning.dynamics.Dynamics`, usable wherever SB3 expects a policy.
+
+    ``predict`` takes one observation ``[obs_dim]`` or a batch ``[n_envs, obs_dim]`` (as SB3's
+    ``evaluate_policy`` passes from a ``DummyVecEnv``) and keeps one warm-started plan per
+    environment, reset where ``episode_start`` is true. It replans every ``replan_interval_s``
+    and executes the current plan (interpolated at the control step) in between.
+
+    Args:
+        dynamics: one dynamics for all environments (a learned model), or one per environment
+            (the simulator, which is bound to the environment it copies).
+        config: planner settings.
+        control_dt: the environments' control step, seconds.
+        terminal_value: optional value of the last predicted observation, added to returns.
+        seed: seeds the planner's sampling; the same seed gives the same actions.
+        tensorboard_log: directory for per-step diagnostics as TensorBoard scalars.
+    """
+
+    def __init__(
+        self,
+        dynamics: Dynamics | Sequence[Dynamics],
+        config: PlannerConfig,
+        control_dt: float,
+        terminal_value: TerminalValue | None = None,
+        seed: int | None = 0,
+        tensorboard_log: str | None = None,
+    ):
+        self.dynamics: list[Dynamics] = [dynamics] if isinstance(dynamics, Dynamics) else list(dynamics)
+        if not self.dynamics:
+            raise ValueError("MPCPolicy needs at least one dynamics")
+        first = self.dynamics[0]
+        self.config = config
+        self.control_dt = float(control_dt)
+        replan_s = config.replan_interval_s or self.control_dt
+        self.replan_every = max(1, round(replan_s / self.control_dt))
+        if abs(self.replan_every * self.control_dt - replan_s) > 1e-6:
+            raise ValueError(
+                f"replan_interval_s={replan_s} is not a whole number of control steps of {self.control_dt} s"
+            )
+        self.obs_dim, self.action_dim = first.obs_dim, first.action_dim
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (self.obs_dim,), np.float32)
+        self.action_space = gym.spaces.Box(first.action_low, first.action_high, dtype=np.float32)
+        self.seed = seed
+        self.planners = [
+            CEMPlanner(d, config, terminal_value, seed=None if seed is None else seed + i)
+            for i, d in enumerate(self.dynamics)
+        ]
+        self._plans: list[_EnvPlan] = [_EnvPlan() for _ in self.dynamics]
+        self._writer = None
+        if tensorboard_log is not None:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self._writer = SummaryWriter(tensorboard_log)
+        self._global_step = 0
+        # SB3 callbacks read these from the "model" they are given (see init_callback).
+        self.num_timesteps = 0
+        self.logger = None
+
+    # -- SB3 API ------------------------------------------------------------------------------------
+
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: Any = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, Any]:
+        """Actions for ``observation`` (SB3's signature; ``state`` is passed through, the planner is
+        seeded, so ``deterministic`` changes nothing)."""
+        obs = self._check_observation(observation)
+        batched = obs.ndim == 2
+        obs = obs if batched else obs[None]
+        n_envs = len(obs)
+        if len(self.dynamics) > 1 and n_envs != len(self.dynamics):
+            raise ValueError(f"got {n_envs} observations for a policy bound to {len(self.dynamics)} environments")
+        while len(self._plans) < n_envs:  # a shared (learned) model serves any number of environments
+            self._plans.append(_EnvPlan())
+            self.planners.append(
+                CEMPlanner(
+                    self.dynamics[0], self.config, self.planners[0].terminal_value, self._env_seed(len(self.planners))
+                )
+            )
+        starts = np.zeros(n_envs, dtype=bool) if episode_start is None else np.asarray(episode_start, bool).reshape(-1)
+        actions = np.empty((n_envs, self.action_dim), dtype=np.float32)
+        for i in range(n_envs):
+            if starts[i]:
+                self.reset(i)
+            actions[i] = self._act(i, obs[i])
+        self.num_timesteps += n_envs
+        return (actions if batched else actions[0]), state
+
+    def reset(self, env_index: int | None = None) -> None:
+        """Forget the plan of one environment (all if None), as at an episode start."""
+        indices = range(len(self._plans)) if env_index is None else [env_index]
+        for i in indices:
+            self._plans[i] = _EnvPlan()
+            self._dynamics_of(i).reset()
+
+    # -- diagnostics -----------------------------------------------------------------------------------
+
+    def diagnostics(self, env_index: int = 0) -> list[StepDiagnostics]:
+        """Per-step diagnostics of an environment's current episode (observed rewards filled in
+        one step late)."""
+        return self._plans[env_index].history
+
+    # -- SB3 callbacks that expect an algorithm ---------------------------------------------------
+
+    def get_env(self) -> None:
+        """SB3 callbacks ask the model for its training env; a planner has none."""
+        return None
+
+    def save(self, path: str) -> None:
+        """Writes the planner config (a planner has no weights of its own)."""
+        self.config.save(path if str(path).endswith(".json") else f"{path}.json")
+
+    # -- internals ------------------------------------------------------------------------------------
+
+    def _env_seed(self, index: int) -> int | None:
+        return None if self.seed is None else self.seed + index
+
+    def _dynamics_of(self, i: int) -> Dynamics:
+        return self.dynamics[i] if len(self.dynamics) > 1 else self.dynamics[0]
+
+    def _act(self, i: int, obs: np.ndarray) -> np.ndarray:
+        plan, planner, dynamics = self._plans[i], self.planners[i], self._dynamics_of(i)
+        if plan.last_action is not None and plan.history:
+            observed = float(dynamics.reward(obs.astype(np.float64), plan.last_action.astype(np.float64)))
+            plan.history[-1].observed_reward = observed
+            self._log("mpc/observed_reward", observed)
+            self._log("mpc/reward_discrepancy", plan.history[-1].reward_discrepancy)
+
+        replanned, elapsed = False, 0.0
+        if plan.points is None or plan.steps_since_replan >= self.replan_every:
+            started = time.perf_counter()
+            warm = None
+            if plan.points is not None:
+                warm = planner.grid.shifted(plan.points, plan.steps_since_replan * self.control_dt)
+            result = planner.plan(dynamics.start_state(obs), warm)
+            elapsed = time.perf_counter() - started
+            if result.n_valid == 0:
+                warnings.warn(
+                    f"every one of {result.n_evaluated} planned rollouts diverged; keeping the previous plan",
+                    RuntimeWarning,
+                    stacklevel=3,
+                )
+                if plan.points is None:
+                    plan.points = planner.initial_points()
+                    plan.predicted_rewards = torch.zeros(planner.grid.n_steps)
+                else:
+                    plan.points = warm
+            else:
+                if result.n_valid < result.n_evaluated:
+                    warnings.warn(
+                        f"{result.n_evaluated - result.n_valid} of {result.n_evaluated} planned rollouts diverged "
+                        "and were discarded",
+                        RuntimeWarning,
+                        stacklevel=3,
+                    )
+                plan.points, plan.predicted_rewards = result.points, result.predicted_rewards
+                plan.predicted_return, plan.n_valid = result.predicted_return, result.n_valid
+            plan.steps_since_replan = 0
+            replanned = True
+
+        offset_s = plan.steps_since_replan * self.control_dt
+        action = planner.grid.at(plan.points, offset_s).numpy()
+        action = np.clip(np.nan_to_num(action, nan=0.0), self.action_space.low, self.action_space.high)
+        step_index = min(int((offset_s + 1e-9) // dynamics.dt), len(plan.predicted_rewards) - 1)
+        diag = StepDiagnostics(
+            predicted_reward=float(plan.predicted_rewards[step_index]),
+            predicted_return=plan.predicted_return,
+            planning_time_s=elapsed,
+            replanned=replanned,
+            n_valid=plan.n_valid,
+        )
+        plan.history.append(diag)
+        if replanned:
+            self._log("mpc/planning_time_s", elapsed)
+            self._log("mpc/predicted_return", plan.predicted_return)
+        self._log("mpc/predicted_reward", diag.predicted_reward)
+        self._global_step += 1
+        plan.steps_since_replan += 1
+        plan.last_action = action.astype(np.float32)
+        return plan.last_action
+
+    def _log(self, tag: str, value: float | None) -> None:
+        if value is None:
+            return
+        if self._writer is not None:
+            self._writer.add_scalar(tag, value, self._global_step)
+        if self.logger is not None:
+            self.logger.record_mean(tag, value)
+
+    def _check_observation(self, observation: Any) -> np.ndarray:
+        obs = np.asarray(observation, dtype=np.float32)
+        if obs.ndim not in (1, 2) or obs.shape[-1] != self.obs_dim:
+            raise ValueError(
+                f"observation must have shape ({self.obs_dim},) or (n_envs, {self.obs_dim}), got {obs.shape}"
+            )
+        if not np.all(np.isfinite(obs)):
+            raise ValueError("observation contains NaN or inf")
+        return obs
+
+    def close(self) -> None:
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
+
+    def __repr__(self) -> str:
+        return f"MPCPolicy({self.dynamics[0]!r}, {len(self.dynamics)} env(s), replan every {self.replan_every} steps)"
+
+
+def true_model_policy(
+    env: gym.Env | Any,
+    config: PlannerConfig | None = None,
+    seed: int | None = 0,
+    n_threads: int = 2,
+    tensorboard_log: str | None = None,
+    terminal_value: TerminalValue | None = None,
+) -> MPCPolicy:
+    """An :class:`MPCPolicy` planning with the true simulator of ``env``: a Gymnasium env, or an
+    SB3 ``DummyVecEnv`` / Gymnasium ``SyncVectorEnv`` of mbrl_gym envs (one simulator each).
+
+    ``config`` defaults to the paper's Table 1 preset of the env's task.
+    """
+    from mbrl_gym.planning.config import planner_preset
+    from mbrl_gym.planning.simulator import SimulatorDynamics
+
+    envs = list(getattr(env, "envs", [env]))
+    bases = [e.unwrapped for e in envs]
+    spec = bases[0].spec_task
+    config = planner_preset(spec.name) if config is None else config
+    dynamics = [SimulatorDynamics(b, dt=config.dynamics_dt, n_threads=n_threads) for b in bases]
+    return MPCPolicy(dynamics, config, bases[0].control_dt, terminal_value, seed, tensorboard_log)
