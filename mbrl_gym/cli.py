@@ -67,6 +67,34 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from mbrl_gym.evaluation import EvaluationConfig, evaluate
+    from mbrl_gym.planning import planner_preset
+
+    overrides = {k: v for k, v in {"n_particles": args.n_particles, "n_iterations": args.n_iterations}.items() if v}
+    planner = planner_preset(args.task, **overrides)
+    config = EvaluationConfig(
+        task=args.task,
+        model=args.model,
+        episodes=args.episodes,
+        seed=args.seed,
+        control_dt=args.control_dt,
+        time_limit_s=args.time_limit_s,
+        n_threads=args.threads,
+    )
+    out = args.out or f"runs/evaluate/{args.task}-{args.model}-seed{args.seed}"
+    summary = evaluate(config, planner, out_dir=out, progress=not args.no_progress)
+    score, task_score = summary["score"], summary["task_score"]
+    print(
+        f"{summary['task']} ({summary['model']} model), {summary['episodes']} episodes: "
+        f"score {score['mean']:.1f} [p20 {score['p20']:.1f}, p80 {score['p80']:.1f}], "
+        f"dm_control reward {task_score['mean']:.1f} [p20 {task_score['p20']:.1f}, p80 {task_score['p80']:.1f}], "
+        f"replan {1000 * summary['replan_time_s_median']:.0f} ms (median)"
+    )
+    print(f"results in {out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="mbrl-gym", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -75,6 +103,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--domain", help="only this dm_control domain")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
     p.set_defaults(func=_cmd_envs)
+
+    p = sub.add_parser("evaluate", help="plan on a task for some episodes and report normalised scores")
+    p.add_argument("--task", required=True, help="e.g. cartpole-swingup")
+    p.add_argument("--model", default="true", help="'true' plans with the simulator")
+    p.add_argument("--episodes", type=int, default=3)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", help="run folder (default runs/evaluate/<task>-<model>-seed<seed>); reruns resume")
+    p.add_argument("--control-dt", type=float, help="env control step in s (default: Table 1 replan interval)")
+    p.add_argument("--time-limit-s", type=float, help="episode length in s (default: dm_control's)")
+    p.add_argument("--n-particles", type=int, help="override the preset's particles")
+    p.add_argument("--n-iterations", type=int, help="override the preset's CEM iterations")
+    p.add_argument("--threads", type=int, default=2, help="MuJoCo threads")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_cmd_evaluate)
 
     p = sub.add_parser("demo", help="the main job on a small default")
     p.add_argument("--task", default="cartpole-swingup")

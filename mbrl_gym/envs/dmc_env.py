@@ -37,6 +37,7 @@ class DMCEnv(gym.Env[np.ndarray, np.ndarray]):
         render_mode: None or ``"rgb_array"`` (offscreen; needs an OpenGL backend, e.g. OSMesa).
         render_width, render_height: frame size in pixels.
         camera_id: MuJoCo camera to render from.
+        time_limit_s: episode length in seconds; default dm_control's (shorter ones suit smoke runs).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 100}
@@ -51,6 +52,7 @@ class DMCEnv(gym.Env[np.ndarray, np.ndarray]):
         render_width: int = 320,
         render_height: int = 240,
         camera_id: int = 0,
+        time_limit_s: float | None = None,
     ):
         self.spec_task: TaskSpec = get_task_spec(f"{domain_name}-{task_name}")
         if reward is None:
@@ -75,7 +77,10 @@ class DMCEnv(gym.Env[np.ndarray, np.ndarray]):
         )
         self._dm_env = dm_env
         self.control_dt = self.n_substeps * physics_dt
-        self.max_episode_steps = self.spec_task.episode_steps(self.control_dt)
+        if time_limit_s is not None and not time_limit_s > 0:
+            raise ValueError(f"time_limit_s must be a positive number of seconds, got {time_limit_s!r}")
+        self.time_limit_s = self.spec_task.time_limit_s if time_limit_s is None else float(time_limit_s)
+        self.max_episode_steps = self.spec_task.episode_steps(self.control_dt, self.time_limit_s)
         self.metadata = {**self.metadata, "render_fps": max(1, round(1.0 / self.control_dt))}
 
         self.layout: ObservationLayout = self.spec_task.layout

@@ -121,12 +121,14 @@ class TaskSpec:
     def has_batched_reward(self) -> bool:
         return self.reward is not None
 
-    def episode_steps(self, control_dt: float | None = None) -> int | None:
-        """Control steps per episode at ``control_dt`` (default dm_control's); None if unbounded."""
-        if not math.isfinite(self.time_limit_s):
+    def episode_steps(self, control_dt: float | None = None, time_limit_s: float | None = None) -> int | None:
+        """Control steps per episode of ``time_limit_s`` (default dm_control's) at ``control_dt``
+        (default dm_control's); None if unbounded."""
+        limit = self.time_limit_s if time_limit_s is None else time_limit_s
+        if not math.isfinite(limit):
             return None
         dt = self.default_control_dt if control_dt is None else control_dt
-        return round(self.time_limit_s / dt)
+        return max(1, round(limit / dt))
 
 
 def build_task_spec(domain: str, task: str, env: control.Environment, time_limit_s: float) -> TaskSpec:

@@ -110,9 +110,11 @@ class MPCPolicy:
 
             self._writer = SummaryWriter(tensorboard_log)
         self._global_step = 0
-        # SB3 callbacks read these from the "model" they are given (see init_callback).
+        # SB3 callbacks (EvalCallback, ...) read these from the "model" they are given.
+        from stable_baselines3.common.logger import Logger
+
         self.num_timesteps = 0
-        self.logger = None
+        self.logger = Logger(folder=None, output_formats=[])
 
     # -- SB3 API ------------------------------------------------------------------------------------
 
@@ -166,6 +168,14 @@ class MPCPolicy:
     def get_env(self) -> None:
         """SB3 callbacks ask the model for its training env; a planner has none."""
         return None
+
+    def get_vec_normalize_env(self) -> None:
+        """SB3's EvalCallback syncs normalisation statistics; a planner has none."""
+        return None
+
+    def set_logger(self, logger: Any) -> None:
+        """Use an SB3 ``Logger`` (e.g. ``stable_baselines3.common.logger.configure(...)``) for diagnostics."""
+        self.logger = logger
 
     def save(self, path: str) -> None:
         """Writes the planner config (a planner has no weights of its own)."""
@@ -245,8 +255,7 @@ class MPCPolicy:
             return
         if self._writer is not None:
             self._writer.add_scalar(tag, value, self._global_step)
-        if self.logger is not None:
-            self.logger.record_mean(tag, value)
+        self.logger.record_mean(tag, value)
 
     def _check_observation(self, observation: Any) -> np.ndarray:
         obs = np.asarray(observation, dtype=np.float32)

@@ -17,6 +17,10 @@ from mbrl_gym.planning.dynamics import Dynamics, Rollout
 # state, as dm_control's own stepping leaves them (mj_step1); the first substep continues from there.
 _STAGE_VEL = mujoco.mjtStage.mjSTAGE_VEL.value
 _TIME = mujoco.mjtState.mjSTATE_TIME
+_INSTABILITY_WARNINGS = [
+    int(w)
+    for w in (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQACC)
+]
 # MjData fields that are the state itself (recorded after a substep); all others are derived
 # from the state a substep started at.
 _STATE_FIELDS = frozenset({"qpos", "qvel", "act", "qacc_warmstart", "ctrl", "mocap_pos", "mocap_quat", "plugin_state"})
@@ -94,6 +98,7 @@ class SimulatorDynamics(Dynamics):
             raise ValueError(f"actions must be [B, T, {self.action_dim}], got {tuple(actions_np.shape)}")
         n_seq, horizon, _ = actions_np.shape
         batch = self._batch_for(n_seq)
+        batch.warning[:] = 0  # counted from here, the start state's own checks included
         t0 = self._load_start(batch, np.asarray(start, dtype=np.float64))
 
         # One C call steps every sequence through all its substeps, plus one more: MuJoCo computes
@@ -120,9 +125,11 @@ class SimulatorDynamics(Dynamics):
         fields = BatchedFields(self.env.model, arrays)
         observations = self.observer(fields, self.spec.layout).reshape(n_seq, horizon, self.obs_dim)
 
-        # An unstable simulation stops stepping (MuJoCo warning), so its clock stops short.
+        # MuJoCo resets an unstable simulation (NaN or huge state or acceleration) with a warning;
+        # such a rollout is counted invalid, as is one whose clock does not read the expected time.
         expected = t0 + horizon * n_sub * self.spec.physics_dt
         valid = np.abs(out[_TIME][:, n_total - 2, 0] - expected) < 0.5 * self.spec.physics_dt
+        valid &= batch.warning[:, _INSTABILITY_WARNINGS, 1].sum(axis=1) == 0
         valid &= np.isfinite(observations).all(axis=(1, 2))
         rewards = np.asarray(self.reward(observations, actions_np), dtype=np.float64)
         return Rollout(

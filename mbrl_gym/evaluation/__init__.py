@@ -1,0 +1,6 @@
+"""Evaluation: episodes -> normalised scores, percentiles, reward discrepancy, plots."""
+
+from mbrl_gym.evaluation.episodes import EpisodeResult, run_episode, summarize
+from mbrl_gym.evaluation.runner import EvaluationConfig, evaluate
+
+__all__ = ["EpisodeResult", "EvaluationConfig", "evaluate", "run_episode", "summarize"]

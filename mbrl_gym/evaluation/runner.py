@@ -1,0 +1,192 @@
+"""Evaluate a planner on a task over several episodes: resumable, logged, plotted."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import platform
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from mbrl_gym.common.config import JsonConfig
+from mbrl_gym.common.io import atomic_write_json, atomic_write_text
+from mbrl_gym.envs.task_spec import env_id, parse_task_name
+from mbrl_gym.evaluation.episodes import EpisodeResult, run_episode, summarize
+from mbrl_gym.planning.config import PlannerConfig, planner_preset
+from mbrl_gym.planning.mpc_policy import true_model_policy
+
+
+@dataclass(frozen=True)
+class EvaluationConfig(JsonConfig):
+    """What an evaluation run is: task, model, episodes and the environment's timing.
+
+    Attributes:
+        task: e.g. ``"cartpole-swingup"``.
+        model: ``"true"`` (the simulator); learned models are given by path.
+        episodes: number of episodes, seeds ``seed, seed + 1, ...``.
+        seed: first environment seed (the planner is seeded with it too).
+        control_dt: the environment's control step; default the planner's replan interval
+            (the paper's setting) or dm_control's.
+        time_limit_s: episode length; default dm_control's full length.
+        n_threads: MuJoCo threads for true-model rollouts.
+    """
+
+    task: str
+    model: str = "true"
+    episodes: int = 3
+    seed: int = 0
+    control_dt: float | None = None
+    time_limit_s: float | None = None
+    n_threads: int = 2
+
+
+def _versions() -> dict[str, str]:
+    import dm_control
+    import mujoco
+    import torch
+
+    import mbrl_gym
+
+    return {
+        "mbrl_gym": mbrl_gym.__version__,
+        "mujoco": mujoco.__version__,
+        "dm_control": getattr(dm_control, "__version__", "unknown"),
+        "torch": torch.__version__,
+        "gymnasium": gym.__version__,
+        "python": platform.python_version(),
+    }
+
+
+def evaluate(
+    config: EvaluationConfig,
+    planner: PlannerConfig | None = None,
+    out_dir: str | Path | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Run ``config.episodes`` episodes and return the summary; with ``out_dir``, write
+    ``config.json``, ``episodes.jsonl`` (one line per finished episode; a rerun skips them),
+    ``episodes.csv``, ``summary.json``, a reward-discrepancy histogram and TensorBoard logs."""
+    domain, task = parse_task_name(config.task)
+    planner = planner_preset(f"{domain}-{task}") if planner is None else planner
+    if config.model != "true":
+        raise ValueError(f"model {config.model!r}: only the true model ('true') is available")
+    control_dt = config.control_dt or planner.replan_interval_s
+    env_kwargs: dict[str, Any] = {}
+    if control_dt is not None:
+        env_kwargs["control_timestep"] = control_dt
+    if config.time_limit_s is not None:
+        env_kwargs["time_limit_s"] = config.time_limit_s
+    env = gym.make(env_id(domain, task), **env_kwargs)
+
+    out = Path(out_dir) if out_dir is not None else None
+    done: dict[int, EpisodeResult] = {}
+    record = {"evaluation": config.to_dict(), "planner": planner.to_dict(), "env_kwargs": env_kwargs}
+    writer = None
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        config_path = out / "config.json"
+        if config_path.exists():
+            previous = json.loads(config_path.read_text())
+            previous.pop("versions", None)
+            current = json.loads(json.dumps(record))
+            # More or fewer episodes of the same evaluation reuse the finished ones.
+            previous.get("evaluation", {}).pop("episodes", None)
+            current["evaluation"].pop("episodes", None)
+            if previous != current:
+                raise ValueError(f"{out} holds an evaluation with another config; use a new --out folder")
+        atomic_write_json(config_path, {**record, "versions": _versions()})
+        done = {r.seed: r for r in _read_episodes(out / "episodes.jsonl")}
+        from torch.utils.tensorboard import SummaryWriter
+
+        writer = SummaryWriter(str(out / "tensorboard"))
+
+    seeds = [config.seed + i for i in range(config.episodes)]
+    todo = [s for s in seeds if s not in done]
+    bar = None
+    if progress and todo:
+        from tqdm.auto import tqdm
+
+        steps = env.unwrapped.max_episode_steps or 0
+        bar = tqdm(total=steps * len(todo), desc=f"{domain}-{task} ({config.model})", unit="step", mininterval=2)
+    policy = true_model_policy(env, planner, seed=config.seed, n_threads=config.n_threads)
+    for seed in todo:
+        result = run_episode(env, policy, seed, progress=bar)
+        done[seed] = result
+        if out is not None:
+            _append_episode(out / "episodes.jsonl", result)
+        if writer is not None:
+            writer.add_scalar("eval/score", result.score, seed)
+            writer.add_scalar("eval/task_score", result.task_score, seed)
+            writer.add_scalar("eval/replan_time_s", result.replan_time_s, seed)
+            writer.add_histogram("eval/reward_discrepancy", np.asarray(result.reward_discrepancy), seed)
+    if bar is not None:
+        bar.close()
+    env.close()
+    results = [done[s] for s in seeds]
+    summary = {"task": f"{domain}-{task}", "model": config.model, **summarize(results)}
+    if out is not None:
+        atomic_write_json(out / "summary.json", summary)
+        atomic_write_text(out / "episodes.csv", _episodes_csv(results))
+        _plot_discrepancy(results, out / "reward_discrepancy.png", f"{domain}-{task} ({config.model} model)")
+    if writer is not None:
+        writer.close()
+    return summary
+
+
+def _read_episodes(path: Path) -> list[EpisodeResult]:
+    if not path.exists():
+        return []
+    results = []
+    for number, line in enumerate(path.read_text().splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            results.append(EpisodeResult(**json.loads(line)))
+        except (json.JSONDecodeError, TypeError) as error:
+            raise ValueError(
+                f"{path}:{number} is not an episode record ({error}); delete the line to rerun it"
+            ) from None
+    return results
+
+
+def _append_episode(path: Path, result: EpisodeResult) -> None:
+    # Rewritten whole and renamed: a crash mid-write never leaves a torn line.
+    lines = path.read_text() if path.exists() else ""
+    atomic_write_text(path, lines + json.dumps(result.to_dict()) + "\n")
+
+
+def _episodes_csv(results: list[EpisodeResult]) -> str:
+    buffer = io.StringIO()
+    columns = ["seed", "score", "task_score", "steps", "wall_s", "replan_time_s"]
+    writer = csv.writer(buffer)
+    writer.writerow(columns)
+    for r in results:
+        writer.writerow([getattr(r, c) for c in columns])
+    return buffer.getvalue()
+
+
+def _plot_discrepancy(results: list[EpisodeResult], path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    values = np.concatenate([np.asarray(r.reward_discrepancy) for r in results])
+    fig, ax = plt.subplots(figsize=(5, 3.2))
+    ax.hist(values, bins=60, range=(-1, 1), color="tab:blue")
+    ax.axvline(0, color="k", lw=0.8)
+    ax.set_xlabel("predicted - observed reward per step")
+    ax.set_ylabel("steps")
+    ax.set_title(f"Reward discrepancy: {title}")
+    fig.tight_layout()
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=110)
+    plt.close(fig)
+    from mbrl_gym.common.io import atomic_write_bytes
+
+    atomic_write_bytes(path, buffer.getvalue())
