@@ -115,6 +115,7 @@ class MPCPolicy:
 
         self.num_timesteps = 0
         self.logger = Logger(folder=None, output_formats=[])
+        self.env: Any = None  # set by true_model_policy to the envs whose simulators it plans with
 
     # -- SB3 API ------------------------------------------------------------------------------------
 
@@ -165,9 +166,9 @@ class MPCPolicy:
 
     # -- SB3 callbacks that expect an algorithm ---------------------------------------------------
 
-    def get_env(self) -> None:
-        """SB3 callbacks ask the model for its training env; a planner has none."""
-        return None
+    def get_env(self) -> Any:
+        """The (vectorised) environment the policy is bound to, if any; SB3 callbacks ask for it."""
+        return self.env
 
     def get_vec_normalize_env(self) -> None:
         """SB3's EvalCallback syncs normalisation statistics; a planner has none."""
@@ -297,4 +298,11 @@ def true_model_policy(
     spec = bases[0].spec_task
     config = planner_preset(spec.name) if config is None else config
     dynamics = [SimulatorDynamics(b, dt=config.dynamics_dt, n_threads=n_threads) for b in bases]
-    return MPCPolicy(dynamics, config, bases[0].control_dt, terminal_value, seed, tensorboard_log)
+    policy = MPCPolicy(dynamics, config, bases[0].control_dt, terminal_value, seed, tensorboard_log)
+    if hasattr(env, "envs"):
+        policy.env = env
+    else:
+        from stable_baselines3.common.vec_env import DummyVecEnv
+
+        policy.env = DummyVecEnv([lambda: env])
+    return policy

@@ -1,0 +1,39 @@
+"""A closed-form dynamics for planner tests: a point on a line, x' = x + dt * u, |u| <= 1."""
+
+import numpy as np
+import torch
+
+from mbrl_gym.envs.layout import ObservationLayout
+from mbrl_gym.envs.rewards import TaskReward
+from mbrl_gym.planning import Dynamics, Rollout
+
+
+class ReachReward(TaskReward):
+    description = "the position itself, clipped to [0, 1]: the optimum runs right at full speed"
+
+    def compute(self, next_obs, action):
+        return next_obs[..., 0]
+
+
+class PointDynamics(Dynamics):
+    def __init__(self, dt=0.05, n_members=1):
+        self.dt = dt
+        self.obs_dim, self.action_dim, self.n_members = 1, 1, n_members
+        self.action_low, self.action_high = np.array([-1.0], np.float32), np.array([1.0], np.float32)
+        self.reward = ReachReward(ObservationLayout({"x": 1}), 1)
+        self.calls = 0
+
+    def start_state(self, observation):
+        return torch.as_tensor(observation, dtype=torch.float32)
+
+    def rollout(self, start, actions):
+        self.calls += 1
+        x = start[0] + self.dt * torch.cumsum(actions[..., 0], dim=1)  # [B, T]
+        obs = x[None, ..., None].expand(self.n_members, -1, -1, -1)
+        rewards = self.reward(obs, actions[None].expand(self.n_members, -1, -1, -1))
+        return Rollout(obs, rewards, torch.ones(len(x), dtype=bool))
+
+
+def optimal_return(dt=0.05, steps=20):
+    """u = 1 throughout: x_t = dt * t, so the return is dt * (1 + ... + steps)."""
+    return dt * steps * (steps + 1) / 2
