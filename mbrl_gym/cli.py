@@ -51,18 +51,35 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     import numpy as np
 
     import mbrl_gym  # noqa: F401  (registers the environments)
+    from mbrl_gym.planning import planner_preset, true_model_policy
 
-    env = gym.make(f"mbrl_gym/{args.task}-v0")
+    config = planner_preset(args.task)
+    env = gym.make(f"mbrl_gym/{args.task}-v0", control_timestep=config.replan_interval_s, time_limit_s=args.seconds)
     rng = np.random.default_rng(args.seed)
-    obs, _ = env.reset(seed=args.seed)
-    info: dict = {}
-    done = False
+    env.reset(seed=args.seed)
+    done, info = False, {}
     while not done:
-        action = rng.uniform(env.action_space.low, env.action_space.high).astype(np.float32)
-        obs, _, terminated, truncated, info = env.step(action)
+        _, _, terminated, truncated, info = env.step(rng.uniform(-1, 1, env.action_space.shape).astype(np.float32))
         done = terminated or truncated
-    score, task_score = info["score"], info["task_score"]
-    print(f"{args.task}: random policy, one episode: score {score:.1f} (dm_control reward: {task_score:.1f})")
+    random_score = info["task_score"]
+
+    policy = true_model_policy(env, config, seed=args.seed)
+    obs, _ = env.reset(seed=args.seed)
+    done = False
+    from tqdm.auto import tqdm
+
+    with tqdm(total=env.unwrapped.max_episode_steps, desc=f"{args.task}: MPC with the true model", unit="step") as bar:
+        while not done:
+            action, _ = policy.predict(obs)
+            obs, _, terminated, truncated, info = env.step(action)
+            done = terminated or truncated
+            bar.update(1)
+    replans = [d.planning_time_s for d in policy.diagnostics() if d.replanned]
+    print(
+        f"{args.task}, {args.seconds:g} s episode (seed {args.seed}), normalised score (dm_control reward):\n"
+        f"  random actions          {random_score:7.1f}\n"
+        f"  CEM-MPC, true model     {info['task_score']:7.1f}   ({1000 * np.median(replans):.0f} ms per replan)"
+    )
     env.close()
     return 0
 
@@ -121,6 +138,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("demo", help="the main job on a small default")
     p.add_argument("--task", default="cartpole-swingup")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seconds", type=float, default=3.0, help="episode length in s")
     p.set_defaults(func=_cmd_demo)
     return parser
 
