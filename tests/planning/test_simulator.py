@@ -52,6 +52,25 @@ def test_rollout_equals_stepping_the_environment(name, dt):
         np.testing.assert_allclose(rollout.rewards[0, b].numpy(), rewards, rtol=0, atol=1e-6)
 
 
+def test_every_task_with_a_batched_reward_can_be_planned_with():
+    from dm_control import suite
+
+    from mbrl_gym.envs import get_task_spec
+
+    names = [f"{d}-{t}" for d, t in suite.ALL_TASKS if get_task_spec(f"{d}-{t}").has_batched_reward]
+    assert len(names) >= 19
+    for name in names:
+        env = make_dmc_env(name)
+        env.reset(seed=0)
+        dynamics = SimulatorDynamics(env)
+        actions = np.zeros((2, 3, *env.action_space.shape), np.float32)
+        start = dynamics.start_state(env.observation())
+        rollout = dynamics.rollout(start, torch.from_numpy(actions))
+        obs, rewards = replay(env, start, actions[0])
+        np.testing.assert_allclose(rollout.observations[0, 0].numpy(), obs, rtol=1e-6, atol=1e-6, err_msg=name)
+        np.testing.assert_allclose(rollout.rewards[0, 1].numpy(), rewards, atol=1e-6, err_msg=name)
+
+
 def test_rollout_follows_per_episode_model_changes():
     # finger-turn moves and resizes its target at every reset; rollouts must see the new one.
     env = make_dmc_env("finger-turn_hard")
