@@ -1,0 +1,24 @@
+"""Dynamics models: stacked-weight ensembles, losses, metrics, training, checkpoints, Table 1 presets."""
+
+from mbrl_gym.models.checkpoint import load_model, save_model
+from mbrl_gym.models.config import MODEL_PRESETS, ModelConfig, TrainingConfig, model_preset
+from mbrl_gym.models.data import Trajectories, split_episodes
+from mbrl_gym.models.ensemble import DynamicsEnsemble, EnsembleLinear
+from mbrl_gym.models.trainer import FitResult, TrainingDivergedError, evaluate_model, train_model
+
+__all__ = [
+    "MODEL_PRESETS",
+    "DynamicsEnsemble",
+    "EnsembleLinear",
+    "FitResult",
+    "ModelConfig",
+    "TrainingConfig",
+    "TrainingDivergedError",
+    "Trajectories",
+    "evaluate_model",
+    "load_model",
+    "model_preset",
+    "save_model",
+    "split_episodes",
+    "train_model",
+]

@@ -1,0 +1,147 @@
+"""Model and training configuration, and the paper's Table 1 presets per task and model type."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Literal
+
+from mbrl_gym.common.config import JsonConfig
+from mbrl_gym.envs.task_spec import parse_task_name
+
+ModelKind = Literal["deterministic", "stochastic"]
+ACTIVATIONS = ("silu", "relu", "elu")
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelConfig(JsonConfig):
+    """The network: an ensemble of MLPs predicting x_{t+1} = x_t + dt * f(x_t, u_t).
+
+    Attributes:
+        kind: ``"deterministic"`` (predicts f) or ``"stochastic"`` (a diagonal Gaussian over f).
+        hidden_sizes: widths of the hidden layers, e.g. ``(128, 128)``.
+        activation: ``"silu"`` (Swish), ``"relu"`` or ``"elu"``.
+        n_members: ensemble members E, trained from different initialisations and minibatches.
+        dt: the model's time step in seconds (a whole multiple of the data's control step).
+        sigma_min, sigma_max: bounds of the stochastic model's standard deviation, in units of
+            the training targets' standard deviation (the targets are standardised).
+    """
+
+    kind: ModelKind = "deterministic"
+    hidden_sizes: tuple[int, ...] = (128, 128)
+    activation: str = "silu"
+    n_members: int = 5
+    dt: float = 0.01
+    sigma_min: float = 1e-3
+    sigma_max: float = 1.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
+        if self.kind not in ("deterministic", "stochastic"):
+            raise ValueError(f"ModelConfig.kind must be 'deterministic' or 'stochastic', got {self.kind!r}")
+        if self.activation not in ACTIVATIONS:
+            raise ValueError(f"ModelConfig.activation must be one of {ACTIVATIONS}, got {self.activation!r}")
+        if self.n_members < 1 or not self.hidden_sizes or min(self.hidden_sizes) < 1:
+            raise ValueError("ModelConfig needs n_members >= 1 and at least one hidden layer of width >= 1")
+        if not self.dt > 0:
+            raise ValueError(f"ModelConfig.dt must be a positive number of seconds, got {self.dt!r}")
+        if not 0 < self.sigma_min < self.sigma_max:
+            raise ValueError(f"need 0 < sigma_min < sigma_max, got {self.sigma_min}, {self.sigma_max}")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainingConfig(JsonConfig):
+    """How a model is fitted.
+
+    Attributes:
+        learning_rate: Adam's step size.
+        batch_size: windows per member per update (each member draws its own, with replacement).
+        multi_step_horizon: H of the multi-step loss (deterministic models; 1 is the 1-step loss).
+        horizon_schedule: ``"constant"``, or ``"linear"`` to grow H from 1 to ``multi_step_horizon``
+            over ``schedule_steps`` updates (the paper's 7.4 ablation).
+        schedule_steps: updates over which the linear schedule reaches H (default: all of them).
+        input_noise: lambda: inputs get ``lambda * L_D @ omega`` added, L_D the Cholesky factor of
+            the data covariance, omega standard normal (the paper's 4.5).
+        n_updates: gradient updates in total.
+        eval_every: updates between validations (and checkpoints).
+        weight_decay: Adam's L2 penalty.
+        grad_clip: maximum gradient norm (0 disables).
+        trajectory_horizon_s: length of the open-loop test trajectories of the main MSE, seconds.
+        seed: seeds initialisation and minibatches.
+        device: ``"auto"`` (CUDA when present), ``"cpu"`` or ``"cuda"``.
+    """
+
+    learning_rate: float = 5e-4
+    batch_size: int = 256
+    multi_step_horizon: int = 1
+    horizon_schedule: str = "constant"
+    schedule_steps: int | None = None
+    input_noise: float = 0.0
+    n_updates: int = 20000
+    eval_every: int = 1000
+    weight_decay: float = 0.0
+    grad_clip: float = 10.0
+    trajectory_horizon_s: float = 0.5
+    seed: int = 0
+    device: str = "auto"
+
+    def __post_init__(self) -> None:
+        if self.multi_step_horizon < 1:
+            raise ValueError(f"multi_step_horizon must be >= 1, got {self.multi_step_horizon}")
+        if self.horizon_schedule not in ("constant", "linear"):
+            raise ValueError(f"horizon_schedule must be 'constant' or 'linear', got {self.horizon_schedule!r}")
+        if self.batch_size < 1 or self.n_updates < 1 or self.eval_every < 1:
+            raise ValueError("batch_size, n_updates and eval_every must be >= 1")
+        if self.input_noise < 0 or self.learning_rate <= 0:
+            raise ValueError("input_noise must be >= 0 and learning_rate > 0")
+
+    def horizon_at(self, update: int) -> int:
+        """The multi-step horizon used at update ``update`` (0-based)."""
+        if self.horizon_schedule == "constant" or self.multi_step_horizon == 1:
+            return self.multi_step_horizon
+        span = self.schedule_steps or self.n_updates
+        return min(self.multi_step_horizon, 1 + int(update * self.multi_step_horizon / max(1, span)))
+
+
+def _preset(kind, dt, hidden, activation, lr, batch, horizon, noise):
+    model = ModelConfig(kind=kind, hidden_sizes=hidden, activation=activation, n_members=5, dt=dt)
+    training = TrainingConfig(learning_rate=lr, batch_size=batch, multi_step_horizon=horizon, input_noise=noise)
+    return model, training
+
+
+# Table 1 of the paper, "Deep Network Parameters" (Swish = SiLU). Walker stand/run reuse walk's.
+_WALKER = {
+    "deterministic": _preset("deterministic", 0.01, (256,) * 3, "silu", 5e-4, 512, 5, 0.0),
+    "stochastic": _preset("stochastic", 0.025, (512,) * 3, "elu", 1e-4, 128, 1, 5e-2),
+}
+MODEL_PRESETS: dict[str, dict[str, tuple[ModelConfig, TrainingConfig]]] = {
+    "cartpole-swingup": {
+        "deterministic": _preset("deterministic", 0.01, (128, 128), "silu", 5e-4, 256, 20, 0.0),
+        "stochastic": _preset("stochastic", 0.01, (256,) * 3, "relu", 1e-4, 64, 1, 1e-3),
+    },
+    "finger-spin": {
+        "deterministic": _preset("deterministic", 0.01, (512,) * 4, "silu", 5e-4, 512, 5, 1e-2),
+        "stochastic": _preset("stochastic", 0.01, (512,) * 2, "elu", 5e-4, 512, 1, 1e-3),
+    },
+    "ball_in_cup-catch": {
+        "deterministic": _preset("deterministic", 0.04, (512,) * 2, "relu", 5e-4, 128, 3, 5e-3),
+        "stochastic": _preset("stochastic", 0.04, (512,) * 3, "silu", 5e-4, 128, 1, 5e-2),
+    },
+    "walker-stand": _WALKER,
+    "walker-walk": _WALKER,
+    "walker-run": _WALKER,
+    "humanoid-stand": {
+        "deterministic": _preset("deterministic", 0.02, (512,) * 3, "elu", 1e-4, 256, 5, 1e-3),
+        "stochastic": _preset("stochastic", 0.025, (512,) * 4, "elu", 1e-4, 128, 1, 1e-3),
+    },
+}
+
+
+def model_preset(task: str, kind: ModelKind = "deterministic") -> tuple[ModelConfig, TrainingConfig]:
+    """Table 1's model and training settings for ``task`` and ``kind`` (generic defaults elsewhere)."""
+    domain, name = parse_task_name(task)
+    if kind not in ("deterministic", "stochastic"):
+        raise ValueError(f"kind must be 'deterministic' or 'stochastic', got {kind!r}")
+    presets = MODEL_PRESETS.get(f"{domain}-{name}")
+    if presets is None:
+        return ModelConfig(kind=kind), TrainingConfig(multi_step_horizon=5 if kind == "deterministic" else 1)
+    return presets[kind]

@@ -1,0 +1,166 @@
+"""An ensemble of feed-forward dynamics models with stacked weights.
+
+Every member is an MLP from the standardised (observation, action) to the standardised rate of
+change f; the next observation is x_{t+1} = x_t + dt * f (an integrator). All members run in one
+batched matmul (``torch.baddbmm`` on ``[E, in, out]`` weights), never a Python loop over them.
+Tensors carry the member axis first: ``[E, B, ...]``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from mbrl_gym.models.config import ModelConfig
+
+_ACTIVATIONS = {"silu": nn.SiLU, "relu": nn.ReLU, "elu": nn.ELU}
+
+
+class EnsembleLinear(nn.Module):
+    """E independent affine maps applied at once: ``[E, B, in] -> [E, B, out]``."""
+
+    def __init__(self, n_members: int, in_features: int, out_features: int):
+        super().__init__()
+        self.weight = nn.Parameter(torch.empty(n_members, in_features, out_features))
+        self.bias = nn.Parameter(torch.empty(n_members, 1, out_features))
+        # nn.Linear's default initialisation, drawn independently per member.
+        bound = 1.0 / math.sqrt(in_features)
+        nn.init.uniform_(self.weight, -bound, bound)
+        nn.init.uniform_(self.bias, -bound, bound)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.baddbmm(self.bias, x, self.weight)
+
+
+class Standardizer(nn.Module):
+    """Mean and standard deviation of a quantity, stored with the model (buffers)."""
+
+    def __init__(self, size: int):
+        super().__init__()
+        self.register_buffer("mean", torch.zeros(size))
+        self.register_buffer("std", torch.ones(size))
+
+    def fit(self, data: torch.Tensor, min_std: float = 1e-6) -> None:
+        """Set from samples ``[N, size]``; near-constant entries keep a floor so division is safe."""
+        self.mean.copy_(data.mean(0))
+        self.std.copy_(data.std(0).clamp_min(min_std))
+
+    def normalize(self, x: torch.Tensor) -> torch.Tensor:
+        return (x - self.mean) / self.std
+
+    def denormalize(self, x: torch.Tensor) -> torch.Tensor:
+        return x * self.std + self.mean
+
+
+def bounded_std(raw: torch.Tensor, sigma_min: float, sigma_max: float) -> torch.Tensor:
+    """A standard deviation softly clamped to [sigma_min, sigma_max] by two softplus functions.
+
+    The inner softplus pulls values above ``sigma_max`` down towards it, the outer keeps the
+    result above ``sigma_min`` exactly (what keeps the likelihood finite); the upper bound is
+    soft, overshooting by at most ``log(1 + exp(-(sigma_max - sigma_min)))``.
+    """
+    upper_clamped = sigma_max - F.softplus(sigma_max - raw)
+    return sigma_min + F.softplus(upper_clamped - sigma_min)
+
+
+class DynamicsEnsemble(nn.Module):
+    """E feed-forward models of x_{t+1} = x_t + dt * f(x_t, u_t), deterministic or Gaussian.
+
+    Args:
+        config: architecture, kind, members and time step.
+        obs_dim, action_dim: sizes of observations and actions.
+
+    The standardisers of inputs and targets and the data statistics the losses use
+    (``obs_var``, the diagonal variance; ``obs_chol``, the Cholesky factor of the covariance,
+    for input noise) are buffers, set from training data by :meth:`fit_statistics`.
+    """
+
+    def __init__(self, config: ModelConfig, obs_dim: int, action_dim: int):
+        super().__init__()
+        self.config = config
+        self.obs_dim, self.action_dim = obs_dim, action_dim
+        self.n_members, self.dt = config.n_members, config.dt
+        self.stochastic = config.kind == "stochastic"
+        self.obs_norm = Standardizer(obs_dim)
+        self.action_norm = Standardizer(action_dim)
+        self.target_norm = Standardizer(obs_dim)
+        self.register_buffer("obs_var", torch.ones(obs_dim))
+        self.register_buffer("obs_chol", torch.eye(obs_dim))
+        sizes = [obs_dim + action_dim, *config.hidden_sizes]
+        self.hidden = nn.ModuleList(
+            EnsembleLinear(self.n_members, a, b) for a, b in zip(sizes, sizes[1:], strict=False)
+        )
+        self.activation = _ACTIVATIONS[config.activation]()
+        self.head = EnsembleLinear(self.n_members, sizes[-1], obs_dim * (2 if self.stochastic else 1))
+
+    # -- statistics ---------------------------------------------------------------------------------
+
+    @torch.no_grad()
+    def fit_statistics(self, obs: torch.Tensor, actions: torch.Tensor, next_obs: torch.Tensor) -> None:
+        """Set every standardiser and data statistic from transitions ``[N, ...]`` (model-step apart)."""
+        self.obs_norm.fit(obs)
+        self.action_norm.fit(actions)
+        self.target_norm.fit((next_obs - obs) / self.dt)
+        self.obs_var.copy_(obs.var(0).clamp_min(1e-12))
+        covariance = torch.cov(obs.T.double()) if obs.shape[1] > 1 else obs.var(0, keepdim=True)[None].double()
+        covariance = covariance + 1e-9 * torch.eye(self.obs_dim, dtype=torch.float64)
+        self.obs_chol.copy_(torch.linalg.cholesky(covariance).float())
+
+    # -- prediction ---------------------------------------------------------------------------------
+
+    def forward(self, obs: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Standardised rate ``[E, B, obs_dim]`` and, for stochastic models, its standard deviation."""
+        h = torch.cat([self.obs_norm.normalize(obs), self.action_norm.normalize(actions)], dim=-1)
+        for layer in self.hidden:
+            h = self.activation(layer(h))
+        out = self.head(h)
+        if not self.stochastic:
+            return out, None
+        mean, raw_std = out.chunk(2, dim=-1)
+        return mean, bounded_std(raw_std, self.config.sigma_min, self.config.sigma_max)
+
+    def step(
+        self,
+        obs: torch.Tensor,
+        actions: torch.Tensor,
+        sample: bool = False,
+        generator: torch.Generator | None = None,
+    ) -> torch.Tensor:
+        """Next observations ``[E, B, obs_dim]`` from ``obs`` and ``actions`` of shape ``[E, B, .]``.
+
+        ``sample`` draws the stochastic model's noise (a fresh draw per call, i.e. per step);
+        otherwise the mean is used.
+        """
+        mean, std = self(obs, actions)
+        if sample and std is not None:
+            noise = torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
+            mean = mean + std * noise
+        return obs + self.dt * self.target_norm.denormalize(mean)
+
+    def rollout(
+        self,
+        obs0: torch.Tensor,
+        actions: torch.Tensor,
+        sample: bool = False,
+        generator: torch.Generator | None = None,
+    ) -> torch.Tensor:
+        """Open-loop predictions ``[E, B, T, obs_dim]`` from ``obs0`` ``[E, B, obs_dim]`` (or
+        ``[B, obs_dim]``, shared by all members) under ``actions`` ``[E, B, T, A]`` (or ``[B, T, A]``)."""
+        obs = obs0.expand(self.n_members, *obs0.shape[-2:]) if obs0.dim() == 2 else obs0
+        if actions.dim() == 3:
+            actions = actions.expand(self.n_members, *actions.shape)
+        predictions = []
+        for t in range(actions.shape[2]):
+            obs = self.step(obs, actions[:, :, t], sample, generator)
+            predictions.append(obs)
+        return torch.stack(predictions, dim=2)
+
+    def input_noise(self, obs: torch.Tensor, scale: float, generator: torch.Generator | None = None) -> torch.Tensor:
+        """``obs`` plus ``scale * L_D @ omega``, omega standard normal (noise along the data's covariance)."""
+        if scale == 0:
+            return obs
+        omega = torch.randn(obs.shape, generator=generator, device=obs.device, dtype=obs.dtype)
+        return obs + scale * omega @ self.obs_chol.T

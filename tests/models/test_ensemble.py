@@ -1,0 +1,96 @@
+import math
+
+import pytest
+import torch
+
+from mbrl_gym.models import DynamicsEnsemble, EnsembleLinear, ModelConfig
+from mbrl_gym.models.ensemble import bounded_std
+from mbrl_gym.models.losses import gaussian_nll, multi_step_loss
+
+from .linear_system import oscillator
+
+
+def make(kind="deterministic", members=3):
+    data = oscillator(4, 50)
+    model = DynamicsEnsemble(ModelConfig(kind=kind, hidden_sizes=(16, 16), n_members=members, dt=0.01), 2, 1)
+    model.fit_statistics(*data.transitions())
+    return model, data
+
+
+def test_ensemble_linear_equals_a_loop_over_member_layers():
+    layer = EnsembleLinear(4, 3, 5)
+    x = torch.randn(4, 7, 3)
+    expected = torch.stack([x[e] @ layer.weight[e] + layer.bias[e] for e in range(4)])
+    torch.testing.assert_close(layer(x), expected)
+    assert not torch.allclose(layer.weight[0], layer.weight[1])  # members start apart
+
+
+def test_integrator_step_is_obs_plus_dt_times_the_denormalised_rate():
+    model, _ = make()
+    with torch.no_grad():
+        model.head.weight.zero_()
+        model.head.bias.zero_()
+    obs = torch.randn(3, 5, 2)
+    next_obs = model.step(obs, torch.zeros(3, 5, 1))
+    torch.testing.assert_close(next_obs, obs + 0.01 * model.target_norm.mean)
+
+
+def test_rollout_shapes_and_shared_start():
+    model, _ = make()
+    out = model.rollout(torch.zeros(4, 2), torch.zeros(4, 6, 1))
+    assert out.shape == (3, 4, 6, 2)
+    step1 = model.step(torch.zeros(3, 4, 2), torch.zeros(3, 4, 1))
+    torch.testing.assert_close(out[:, :, 0], step1)
+
+
+def test_bounded_std_stays_in_bounds_and_is_smooth():
+    raw = torch.linspace(-50, 50, 1001, requires_grad=True)
+    std = bounded_std(raw, 0.01, 2.0)
+    assert float(std.min()) >= 0.01 - 1e-7 and float(std.max()) <= 2.0 + math.log1p(math.exp(-1.99)) + 1e-6
+    assert bool((std[1:] >= std[:-1]).all())
+    std.sum().backward()
+    assert torch.isfinite(raw.grad).all()
+
+
+def test_multi_step_loss_matches_a_manual_unroll():
+    model, data = make()
+    obs, act = data.windows(3, max_windows=8)
+    obs, act = obs.expand(3, -1, -1, -1), act.expand(3, -1, -1, -1)
+    x1 = model.step(obs[:, :, 0], act[:, :, 0])
+    x2 = model.step(x1, act[:, :, 1])
+    e1 = ((obs[:, :, 1] - x1) ** 2 / model.obs_var).mean(dim=(1, 2)).sum()
+    e2 = ((obs[:, :, 2] - x2) ** 2 / model.obs_var).mean(dim=(1, 2)).sum()
+    torch.testing.assert_close(multi_step_loss(model, obs, act, 1), e1)
+    torch.testing.assert_close(multi_step_loss(model, obs, act, 2), (e1 + e2) / 2)
+
+
+def test_gaussian_nll_equals_the_normal_log_density():
+    model, data = make("stochastic")
+    obs, act, nxt = (t[:10].expand(3, -1, -1) for t in data.transitions())
+    mean, std = model(obs, act)
+    target = model.target_norm.normalize((nxt - obs) / model.dt)
+    expected = -torch.distributions.Normal(mean, std).log_prob(target).mean(dim=(1, 2)).sum()
+    torch.testing.assert_close(gaussian_nll(model, obs, act, nxt), expected)
+    with pytest.raises(ValueError, match="stochastic"):
+        gaussian_nll(make()[0], obs, act, nxt)
+
+
+def test_input_noise_follows_the_data_covariance():
+    model, data = make()
+    obs = torch.zeros(200000, 2)
+    noise = model.input_noise(obs, 0.5, torch.Generator().manual_seed(0))
+    covariance = torch.cov(noise.T)
+    expected = 0.25 * torch.cov(data.transitions()[0].T)
+    torch.testing.assert_close(covariance, expected, rtol=0.05, atol=1e-4)
+    assert model.input_noise(obs, 0.0) is obs
+
+
+def test_model_config_validation():
+    with pytest.raises(ValueError, match="kind"):
+        ModelConfig(kind="bayesian")
+    with pytest.raises(ValueError, match="activation"):
+        ModelConfig(activation="tanh")
+    with pytest.raises(ValueError, match="sigma_min"):
+        ModelConfig(sigma_min=1.0, sigma_max=0.5)
+    assert ModelConfig.from_dict(ModelConfig(hidden_sizes=[8, 8]).to_dict()).hidden_sizes == (8, 8)
+    assert math.isclose(ModelConfig().dt, 0.01)
