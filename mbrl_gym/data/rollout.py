@@ -1,0 +1,101 @@
+"""Record one episode of a policy with everything a model learner needs, simulator states included."""
+
+from __future__ import annotations
+
+import time
+from typing import Any, Protocol
+
+import gymnasium as gym
+import numpy as np
+
+from mbrl_gym.data.episode import Episode
+
+
+class Predictor(Protocol):
+    """What SB3 algorithms and policies (and mbrl_gym's MPCPolicy) offer."""
+
+    def predict(
+        self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = False
+    ): ...
+
+
+def record_episode(
+    policy: Predictor,
+    env: gym.Env,
+    seed: int,
+    *,
+    deterministic: bool = False,
+    action_seed: int | None = None,
+    action_noise: float = 0.0,
+) -> Episode:
+    """Run one episode of ``policy`` from ``env.reset(seed=seed)`` and record it.
+
+    Args:
+        policy: anything with SB3's ``predict``.
+        env: the environment; where its unwrapped env has ``get_state`` (mbrl_gym's DMCEnv) the simulator
+            state at every observation is recorded as ``infos["state"]``.
+        seed: the reset seed (it draws the initial state).
+        deterministic: the policy's mean action instead of a sample.
+        action_seed: seeds torch's global generator (SB3 samples actions from it) and the action noise,
+            so the episode is reproducible on its own, whatever ran before it.
+        action_noise: Gaussian noise added to each action, in units of half the action range (for
+            agents such as TD3 whose policy is deterministic); the sum is clipped to the bounds.
+
+    Returns:
+        The :class:`Episode`; ``infos`` also holds every per-step float entry of the env's info
+        (``task_reward``, ``dense_reward``), ``metadata`` the final ``score``/``task_score``/``dense_score``
+        where the env reports them, and ``wall_s``.
+    """
+    base = env.unwrapped
+    get_state = getattr(base, "get_state", None)
+    rng = np.random.default_rng(action_seed)
+    if action_seed is not None:
+        import torch
+
+        torch.manual_seed(action_seed)
+    low, high = env.action_space.low, env.action_space.high
+    started = time.perf_counter()
+    obs, _ = env.reset(seed=seed)
+    observations, actions, rewards, terms, truncs, states = [obs], [], [], [], [], []
+    step_infos: dict[str, list[float]] = {}
+    if get_state is not None:
+        states.append(get_state())
+    episode_start = np.ones(1, dtype=bool)
+    info: dict[str, Any] = {}
+    done = False
+    while not done:
+        action, _ = policy.predict(obs, episode_start=episode_start, deterministic=deterministic)
+        episode_start[:] = False
+        action = np.asarray(action, dtype=np.float32).reshape(env.action_space.shape)
+        if action_noise > 0:
+            noise = rng.normal(0.0, action_noise, size=action.shape) * (high - low) / 2
+            action = np.clip(action + noise, low, high).astype(np.float32)
+        obs, reward, terminated, truncated, info = env.step(action)
+        observations.append(obs)
+        actions.append(action)
+        rewards.append(float(reward))
+        terms.append(bool(terminated))
+        truncs.append(bool(truncated))
+        for key, value in info.items():
+            if isinstance(value, float) and key.endswith("_reward"):
+                step_infos.setdefault(key, []).append(value)
+        if get_state is not None:
+            states.append(get_state())
+        done = terminated or truncated
+    infos = {
+        key: np.asarray(values, dtype=np.float64) for key, values in step_infos.items() if len(values) == len(actions)
+    }
+    if states:
+        infos["state"] = np.stack(states)
+    metadata: dict[str, Any] = {k: float(info[k]) for k in ("score", "task_score", "dense_score") if k in info}
+    metadata["wall_s"] = time.perf_counter() - started
+    return Episode(
+        observations=np.stack(observations).astype(np.float32),
+        actions=np.stack(actions),
+        rewards=np.asarray(rewards, dtype=np.float64),
+        terminations=np.asarray(terms, dtype=bool),
+        truncations=np.asarray(truncs, dtype=bool),
+        infos=infos,
+        seed=int(seed),
+        metadata=metadata,
+    )

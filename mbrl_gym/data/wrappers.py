@@ -1,0 +1,62 @@
+"""Gymnasium wrappers that collection puts around training environments."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+
+def derive_seed(*entropy: int) -> int:
+    """A 32-bit seed from integers (``SeedSequence``): independent streams for (run seed, purpose, ...)."""
+    return int(np.random.SeedSequence([int(e) for e in entropy]).generate_state(1)[0])
+
+
+class EpisodeSeeds(gym.Wrapper):
+    """Reseeds every reset from ``(seed, stream, episode index)``, ignoring the seed it is given.
+
+    A training run's initial states then depend only on how many episodes each environment has
+    started, a number a checkpoint can store and restore: a resumed run sees the same initial states
+    as an uninterrupted one.
+
+    Args:
+        env: the environment.
+        seed: the run's seed.
+        stream: which environment of a vectorised set this is (0, 1, ...).
+        episode: index of the next episode (nonzero when restoring a checkpoint).
+    """
+
+    def __init__(self, env: gym.Env, seed: int, stream: int = 0, episode: int = 0):
+        super().__init__(env)
+        self.seed_base = int(seed)
+        self.stream = int(stream)
+        self.next_episode = int(episode)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        del seed  # SB3's VecEnv passes its own seeds on the first reset; ours take precedence
+        episode_seed = derive_seed(self.seed_base, 0, self.stream, self.next_episode)
+        self.next_episode += 1
+        return self.env.reset(seed=episode_seed, options=options)
+
+
+class RecordSimState(gym.Wrapper):
+    """Adds ``info["state"]``, the simulator state after ``reset`` and after each ``step``.
+
+    The state is ``env.unwrapped.get_state()`` (for :class:`~mbrl_gym.envs.DMCEnv`: the full MuJoCo
+    physics state and the solver warm start, float64). It rides in ``info``, so it survives SB3's
+    automatic resets: the terminal step's info still holds the terminal state.
+    """
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        if not callable(getattr(env.unwrapped, "get_state", None)):
+            raise TypeError(f"{env.unwrapped!r} has no get_state(); RecordSimState needs a simulator state")
+
+    def reset(self, **kwargs: Any):
+        obs, info = self.env.reset(**kwargs)
+        return obs, {**info, "state": self.env.unwrapped.get_state()}
+
+    def step(self, action: Any):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        return obs, reward, terminated, truncated, {**info, "state": self.env.unwrapped.get_state()}
