@@ -1,0 +1,132 @@
+import pytest
+import torch
+
+from mbrl_gym.models import (
+    ModelConfig,
+    TrainingConfig,
+    TrainingDivergedError,
+    evaluate_model,
+    load_model,
+    split_episodes,
+    train_model,
+)
+from mbrl_gym.models import trainer as trainer_module
+
+from .linear_system import oscillator
+
+MODEL = ModelConfig(hidden_sizes=(32, 32), n_members=3, dt=0.01)
+
+
+def training(**kw):
+    base = dict(n_updates=60, eval_every=20, batch_size=64, learning_rate=3e-3, trajectory_horizon_s=0.2)
+    return TrainingConfig(**{**base, **kw})
+
+
+@pytest.fixture(scope="module")
+def data():
+    return split_episodes(oscillator(12, 120), 0.25, seed=0)
+
+
+def test_training_learns_the_linear_system_and_reports_metrics(data):
+    train, test = data
+    untrained = trainer_module.DynamicsEnsemble(MODEL, 2, 1)
+    untrained.fit_statistics(*train.transitions())
+    before = evaluate_model(untrained, test, 0.2)["trajectory_mse"]
+    result = train_model(
+        train, test, MODEL, training(n_updates=300, eval_every=100, multi_step_horizon=3), progress=False
+    )
+    after = result.history[-1]
+    assert len(after["trajectory_mse_members"]) == 3 and after["trajectory_steps"] == 20
+    assert min(h["trajectory_mse"] for h in result.history) < 0.2 * before
+    assert result.best_update in {h["update"] for h in result.history}
+    assert result.samples_per_s > 0
+
+
+def test_stochastic_model_reports_log_likelihood(data):
+    train, test = data
+    result = train_model(train, test, MODEL.replace(kind="stochastic"), training(), progress=False)
+    assert "log_likelihood" in result.history[-1]
+    assert result.history[-1]["log_likelihood"] > result.history[0]["log_likelihood"] - 1.0
+
+
+def test_checkpoint_round_trip_and_corrupt_files(data, tmp_path):
+    train, test = data
+    result = train_model(train, test, MODEL, training(), out_dir=tmp_path / "run", meta={"task": "toy"}, progress=False)
+    model, meta = load_model(tmp_path / "run")
+    assert meta["task"] == "toy" and meta["action_substeps"] == 1 and meta["data_dt"] == 0.01
+    obs, act = test.windows(5, max_windows=10)
+    torch.testing.assert_close(model.rollout(obs[:, 0], act), result.model.rollout(obs[:, 0], act))
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="not a readable"):
+        load_model(bad)
+    torch.save({"format": "something-else"}, tmp_path / "other.pt")
+    with pytest.raises(ValueError, match="not an mbrl_gym dynamics model"):
+        load_model(tmp_path / "other.pt")
+    with pytest.raises(FileNotFoundError):
+        load_model(tmp_path / "missing.pt")
+
+
+def test_killed_training_resumes_to_the_same_result(data, tmp_path, monkeypatch):
+    train, test = data
+    full = train_model(train, test, MODEL, training(), out_dir=tmp_path / "a", progress=False)
+
+    calls = {"n": 0}
+    original = trainer_module.WindowSampler.sample
+
+    def crash_after_30(self, *args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] > 30:
+            raise KeyboardInterrupt
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(trainer_module.WindowSampler, "sample", crash_after_30)
+    with pytest.raises(KeyboardInterrupt):
+        train_model(train, test, MODEL, training(), out_dir=tmp_path / "b", progress=False)
+    monkeypatch.setattr(trainer_module.WindowSampler, "sample", original)
+    resumed = train_model(train, test, MODEL, training(), out_dir=tmp_path / "b", progress=False)
+    assert [h["update"] for h in resumed.history] == [20, 40, 60]
+    for name, value in full.model.state_dict().items():
+        torch.testing.assert_close(resumed.model.state_dict()[name], value)
+    with pytest.raises(ValueError, match="another configuration"):
+        train_model(train, test, MODEL, training(learning_rate=1e-4), out_dir=tmp_path / "b", progress=False)
+
+
+def test_nan_loss_stops_with_a_clear_error_and_keeps_the_last_good_model(data, tmp_path, monkeypatch):
+    train, test = data
+    calls = {"n": 0}
+    original = trainer_module.multi_step_loss
+
+    def nan_after_25(*args, **kwargs):
+        calls["n"] += 1
+        loss = original(*args, **kwargs)
+        return loss * float("nan") if calls["n"] > 25 else loss
+
+    monkeypatch.setattr(trainer_module, "multi_step_loss", nan_after_25)
+    with pytest.raises(TrainingDivergedError, match="diverged at update 25"):
+        train_model(train, test, MODEL, training(), out_dir=tmp_path / "run", progress=False)
+    model, meta = load_model(tmp_path / "run")
+    assert meta["update"] == 20 and all(torch.isfinite(p).all() for p in model.parameters())
+
+
+def test_bad_inputs(data):
+    train, test = data
+    with pytest.raises(ValueError, match="whole multiple"):
+        train_model(train, test, MODEL.replace(dt=0.015), training(), progress=False)
+    with pytest.raises(ValueError, match="NaN"):
+        obs = [o.copy() for o in train.observations]
+        obs[0][3, 0] = float("nan")
+        type(train)(obs, train.actions, train.dt)
+    with pytest.raises(ValueError, match="horizon_schedule"):
+        TrainingConfig(horizon_schedule="cosine")
+    schedule = TrainingConfig(multi_step_horizon=5, horizon_schedule="linear", n_updates=100)
+    assert [schedule.horizon_at(u) for u in (0, 19, 20, 50, 99)] == [1, 1, 2, 3, 5]
+
+
+def test_coarser_model_step_subsamples_the_data(data):
+    train, test = data
+    result = train_model(train, test, MODEL.replace(dt=0.02), training(n_updates=20, eval_every=20), progress=False)
+    assert result.history[-1]["trajectory_steps"] == 10  # 0.2 s at 0.02 s per model step
+    coarse = train.subsample(2)
+    assert coarse.dt == 0.02 and len(coarse.actions[0]) == len(train.actions[0]) // 2
+    torch.testing.assert_close(torch.from_numpy(coarse.actions[0][0]), torch.from_numpy(train.actions[0][:2].mean(0)))
