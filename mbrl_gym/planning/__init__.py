@@ -3,6 +3,7 @@
 from mbrl_gym.planning.cem import CEMPlanner, PlanResult
 from mbrl_gym.planning.config import PAPER_PRESETS, PlannerConfig, planner_preset
 from mbrl_gym.planning.dynamics import Dynamics, Rollout
+from mbrl_gym.planning.learned import LearnedDynamics
 from mbrl_gym.planning.mpc_policy import MPCPolicy, StepDiagnostics, true_model_policy
 from mbrl_gym.planning.plans import PlanGrid
 from mbrl_gym.planning.simulator import SimulatorDynamics
@@ -10,6 +11,7 @@ from mbrl_gym.planning.simulator import SimulatorDynamics
 __all__ = [
     "CEMPlanner",
     "Dynamics",
+    "LearnedDynamics",
     "MPCPolicy",
     "PAPER_PRESETS",
     "PlanGrid",

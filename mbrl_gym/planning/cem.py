@@ -56,7 +56,7 @@ class CEMPlanner:
         self.dynamics = dynamics
         self.config = config
         self.terminal_value = terminal_value
-        self.grid = PlanGrid(config.horizon_s, config.point_dt, dynamics.dt)
+        self.grid = PlanGrid(config.horizon_s, config.point_dt, dynamics.dt, getattr(dynamics, "action_substeps", 1))
         self.low = torch.tensor(dynamics.action_low, dtype=torch.float32)
         self.high = torch.tensor(dynamics.action_high, dtype=torch.float32)
         half_range = (self.high - self.low) / 2

@@ -41,9 +41,13 @@ class Dynamics(abc.ABC):
         n_members: ensemble members E in every :class:`Rollout`.
         action_low, action_high: action bounds, ``[action_dim]`` float32.
         reward: the task's batched reward on (next observation, action).
+        action_substeps: environment control steps per dynamics step whose actions the dynamics
+            take as one (their mean); the planner averages its plan over them. 1 for the simulator,
+            which holds each action for its whole step.
     """
 
     dt: float
+    action_substeps: int = 1
     obs_dim: int
     action_dim: int
     n_members: int = 1

@@ -41,9 +41,11 @@ class PlanGrid:
         horizon_s: planning horizon in seconds.
         point_dt: seconds between control points.
         dynamics_dt: seconds per dynamics step (the rollout resolution).
+        action_substeps: the dynamics take the mean action over this many equal parts of each
+            step (a model trained on k control steps averaged); 1 samples the plan at step starts.
     """
 
-    def __init__(self, horizon_s: float, point_dt: float, dynamics_dt: float):
+    def __init__(self, horizon_s: float, point_dt: float, dynamics_dt: float, action_substeps: int = 1):
         if min(horizon_s, point_dt, dynamics_dt) <= 0:
             raise ValueError(
                 f"horizon_s, point_dt and dynamics_dt must be positive, got {horizon_s}, {point_dt}, {dynamics_dt}"
@@ -53,8 +55,16 @@ class PlanGrid:
         self.dynamics_dt = float(dynamics_dt)
         self.n_points = n_steps(horizon_s, point_dt)
         self.n_steps = n_steps(horizon_s, dynamics_dt)
-        step_times = torch.arange(self.n_steps, dtype=torch.float64) * self.dynamics_dt
-        self.rollout_matrix = interpolation_matrix(step_times, self.point_dt, self.n_points).float()
+        if action_substeps < 1:
+            raise ValueError(f"action_substeps must be >= 1, got {action_substeps}")
+        self.action_substeps = int(action_substeps)
+        # Row j averages the plan at the start of each of the k parts of step j: exactly the mean
+        # of the actions an environment at the finer control step executes during that step.
+        sub_dt = self.dynamics_dt / self.action_substeps
+        starts = torch.arange(self.n_steps, dtype=torch.float64) * self.dynamics_dt
+        times = (starts[:, None] + torch.arange(self.action_substeps, dtype=torch.float64) * sub_dt).reshape(-1)
+        weights = interpolation_matrix(times, self.point_dt, self.n_points)
+        self.rollout_matrix = weights.reshape(self.n_steps, self.action_substeps, -1).mean(1).float()
 
     def actions(self, points: torch.Tensor) -> torch.Tensor:
         """Actions ``[..., n_steps, A]`` at the dynamics' steps from points ``[..., n_points, A]``."""
