@@ -2,7 +2,7 @@
 
 from mbrl_gym.models.checkpoint import load_model, save_model
 from mbrl_gym.models.config import MODEL_PRESETS, ModelConfig, TrainingConfig, model_preset
-from mbrl_gym.models.data import Trajectories, split_episodes
+from mbrl_gym.models.data import Trajectories
 from mbrl_gym.models.ensemble import DynamicsEnsemble, EnsembleLinear
 from mbrl_gym.models.trainer import FitResult, TrainingDivergedError, evaluate_model, train_model
 
@@ -19,6 +19,5 @@ __all__ = [
     "load_model",
     "model_preset",
     "save_model",
-    "split_episodes",
     "train_model",
 ]

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
+
+if TYPE_CHECKING:
+    from mbrl_gym.data.loader import EpisodeDataset
 
 
 @dataclass
@@ -38,6 +41,18 @@ class Trajectories:
                 )
             if not (np.isfinite(o).all() and np.isfinite(a).all()):
                 raise ValueError(f"episode {i} contains NaN or inf")
+
+    @classmethod
+    def from_episodes(cls, episodes: EpisodeDataset) -> Trajectories:
+        """The episodes of a loaded dataset (``mbrl_gym.data.load_episodes``) at its control step."""
+        dt = episodes.info.control_dt
+        if dt is None:
+            raise ValueError(f"dataset {episodes.info.dataset_id} does not record its control step")
+        if len(episodes) == 0:
+            raise ValueError(f"dataset {episodes.info.dataset_id} selection holds no episodes")
+        obs = [np.asarray(e.observations, dtype=np.float32) for e in episodes]
+        act = [np.asarray(e.actions, dtype=np.float32) for e in episodes]
+        return cls(obs, act, float(dt))
 
     @property
     def obs_dim(self) -> int:
@@ -90,20 +105,3 @@ class Trajectories:
         obs = np.stack([self.observations[i][s : s + length + 1] for i, s in starts])
         act = np.stack([self.actions[i][s : s + length] for i, s in starts])
         return torch.from_numpy(obs).float(), torch.from_numpy(act).float()
-
-
-def split_episodes(
-    trajectories: Trajectories, test_fraction: float = 0.2, seed: int = 0
-) -> tuple[Trajectories, Trajectories]:
-    """Train and test sets by episode (seeded)."""
-    n = len(trajectories.observations)
-    if n < 2:
-        raise ValueError("need at least two episodes to split into train and test")
-    order = np.random.default_rng(seed).permutation(n)
-    n_test = max(1, round(test_fraction * n))
-    test, train = sorted(order[:n_test]), sorted(order[n_test:])
-    return _select(trajectories, train), _select(trajectories, test)
-
-
-def _select(t: Trajectories, indices: Sequence[int]) -> Trajectories:
-    return Trajectories([t.observations[i] for i in indices], [t.actions[i] for i in indices], t.dt)

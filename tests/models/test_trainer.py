@@ -1,3 +1,5 @@
+import math
+
 import pytest
 import torch
 
@@ -7,10 +9,10 @@ from mbrl_gym.models import (
     TrainingDivergedError,
     evaluate_model,
     load_model,
-    split_episodes,
     train_model,
 )
 from mbrl_gym.models import trainer as trainer_module
+from mbrl_gym.models.metrics import log_likelihood
 
 from .linear_system import oscillator
 
@@ -24,7 +26,7 @@ def training(**kw):
 
 @pytest.fixture(scope="module")
 def data():
-    return split_episodes(oscillator(12, 120), 0.25, seed=0)
+    return oscillator(9, 120, seed=0), oscillator(3, 120, seed=1)  # train, test: separate episodes
 
 
 def test_training_learns_the_linear_system_and_reports_metrics(data):
@@ -44,9 +46,14 @@ def test_training_learns_the_linear_system_and_reports_metrics(data):
 
 def test_stochastic_model_reports_log_likelihood(data):
     train, test = data
-    result = train_model(train, test, MODEL.replace(kind="stochastic"), training(), progress=False)
-    assert "log_likelihood" in result.history[-1]
-    assert result.history[-1]["log_likelihood"] > result.history[0]["log_likelihood"] - 1.0
+    config = MODEL.replace(kind="stochastic")
+    untrained = trainer_module.DynamicsEnsemble(config, 2, 1)
+    untrained.fit_statistics(*train.transitions())
+    result = train_model(train, test, config, training(n_updates=200, eval_every=100), progress=False)
+    assert all(math.isfinite(h["log_likelihood"]) for h in result.history)
+    # On the data it was fitted to, the likelihood rises far above the untrained model's.
+    fitted, before = (log_likelihood(m, *train.transitions()) for m in (result.model, untrained))
+    assert fitted > before + 1.0
 
 
 def test_checkpoint_round_trip_and_corrupt_files(data, tmp_path):
