@@ -112,6 +112,40 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_collect(args: argparse.Namespace) -> int:
+    from mbrl_gym.data import CollectConfig, collect
+
+    try:
+        hyperparams = json.loads(args.hyperparams) if args.hyperparams else {}
+    except json.JSONDecodeError as error:
+        raise ValueError(f"--hyperparams is not valid JSON: {error}") from None
+    steps = [int(s) for s in args.snapshot_steps.split(",")] if args.snapshot_steps else None
+    config = CollectConfig(
+        task=args.task,
+        algo=args.algo,
+        total_timesteps=steps[-1] if steps else args.timesteps,
+        n_snapshots=len(steps) if steps else args.snapshots,
+        episodes_per_snapshot=args.episodes_per_snapshot,
+        first_snapshot=args.first_snapshot,
+        snapshot_steps=steps,
+        seed=args.seed,
+        control_dt=args.control_dt,
+        time_limit_s=args.time_limit_s,
+        reward=args.reward,
+        n_envs=args.n_envs,
+        hyperparams=hyperparams,
+        deterministic_rollouts=args.deterministic,
+        dataset_id=args.dataset_id,
+        log_transitions=args.log_transitions,
+        device=args.device,
+    )
+    out = args.out or f"runs/collect/{config.task}-{config.algo}-seed{config.seed}"
+    result = collect(config, out, progress=not args.no_progress)
+    print(f"load it with mbrl_gym.data.load_episodes({str(result.out_dir)!r})")
+    print(f"or by id {result.dataset_id!r} with MINARI_DATASETS_PATH={result.out_dir / 'minari'}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="mbrl-gym", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -134,6 +168,28 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=2, help="MuJoCo threads")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_evaluate)
+
+    p = sub.add_parser("collect", help="train an SB3 agent, roll out its snapshots, write a Minari dataset")
+    p.add_argument("--task", required=True, help="e.g. cartpole-swingup")
+    p.add_argument("--algo", default="sac", choices=["sac", "td3", "ppo", "tqc"])
+    p.add_argument("--timesteps", type=int, default=100_000, help="training environment steps")
+    p.add_argument("--snapshots", type=int, default=5, help="policy snapshots, evenly spaced, the first early")
+    p.add_argument("--episodes-per-snapshot", type=int, default=100)
+    p.add_argument("--first-snapshot", type=int, help="timestep of the first snapshot (default 2%% of training)")
+    p.add_argument("--snapshot-steps", help="explicit snapshot timesteps, comma separated (overrides the above)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--control-dt", type=float, help="env control step in s (default: dm_control's)")
+    p.add_argument("--time-limit-s", type=float, help="episode length in s (default: dm_control's)")
+    p.add_argument("--reward", choices=["dense", "task"], help="the reward trained on (both are recorded)")
+    p.add_argument("--n-envs", type=int, default=1, help="training envs (DummyVecEnv)")
+    p.add_argument("--hyperparams", help="algorithm kwargs as JSON, e.g. '{\"learning_starts\": 1000}'")
+    p.add_argument("--deterministic", action="store_true", help="roll out mean actions instead of sampling")
+    p.add_argument("--dataset-id", help="Minari id (default mbrl_gym/<task>-<algo>-v0)")
+    p.add_argument("--log-transitions", action="store_true", help="also store every training transition")
+    p.add_argument("--device", default="cpu", help="torch device of the agent")
+    p.add_argument("--out", help="collection folder (default runs/collect/<task>-<algo>-seed<seed>); reruns resume")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_cmd_collect)
 
     p = sub.add_parser("demo", help="the main job on a small default")
     p.add_argument("--task", default="cartpole-swingup")

@@ -15,7 +15,7 @@ from mbrl_gym.data.callbacks import (
     episodes_from_transitions,
     save_model_atomic,
 )
-from mbrl_gym.data.collect import CollectionPlan, CollectResult, collect, plan_collection
+from mbrl_gym.data.collection import CollectionPlan, CollectResult, collect, plan_collection
 from mbrl_gym.data.config import CollectConfig
 from mbrl_gym.data.episode import Episode
 from mbrl_gym.data.loader import DatasetInfo, EpisodeDataset, load_episodes, open_minari, split_episodes

@@ -158,7 +158,8 @@ class TransitionLogger(BaseCallback):
     ``info_keys`` found in the step's info. Simulator states are recorded where the environments carry
     ``info["state"]`` (wrap them in :class:`~mbrl_gym.data.wrappers.RecordSimState`).
 
-    Observations and rewards are what the VecEnv returns: normalised if it is a ``VecNormalize``.
+    Observations and rewards are what the VecEnv returns: normalised if it is a ``VecNormalize``, and
+    rewards rounded to float32 by SB3's VecEnvs (the info entries keep the env's float64 values).
 
     Args:
         info_keys: per-step info entries to keep (missing ones are skipped).

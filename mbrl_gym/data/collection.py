@@ -20,6 +20,7 @@ so an interrupted and resumed run writes the same dataset as an uninterrupted on
 from __future__ import annotations
 
 import contextlib
+import copy
 import os
 import pickle
 import random
@@ -277,7 +278,8 @@ def _restore(config, plan, paths, state, cls) -> tuple[BaseAlgorithm, DummyVecEn
     env, seeders = _train_env(config, plan, saved["next_episodes"] if saved else [0] * config.n_envs)
     tensorboard = str(paths.root / "tensorboard")
     if saved is None:
-        hyperparams = {**default_hyperparams(config.algo, plan.total_timesteps), **config.hyperparams}
+        # A deep copy: SB3 edits policy_kwargs in place (adds use_sde), which would change the config.
+        hyperparams = {**default_hyperparams(config.algo, plan.total_timesteps), **copy.deepcopy(config.hyperparams)}
         noise = make_action_noise(config.algo, config.action_noise_sigma, env.action_space.shape[0])
         if noise is not None:
             hyperparams.setdefault("action_noise", noise)

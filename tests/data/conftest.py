@@ -15,6 +15,7 @@ TINY = dict(
     time_limit_s=0.5,
     seed=3,
     hyperparams={"learning_starts": 40, "batch_size": 16, "policy_kwargs": {"net_arch": [16, 16]}},
+    log_transitions=True,
 )
 
 

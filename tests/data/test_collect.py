@@ -1,0 +1,308 @@
+"""The collection end to end: Minari round trip, exact replay in the simulator, determinism, resume, errors."""
+
+import json
+import shutil
+
+import gymnasium as gym
+import minari
+import numpy as np
+import pytest
+import torch
+from stable_baselines3 import SAC
+from stable_baselines3.common.callbacks import BaseCallback
+
+import mbrl_gym.data.collection as collect_module
+from mbrl_gym.cli import main
+from mbrl_gym.data import CollectConfig, collect, derive_seed, load_episodes, plan_collection
+
+from .conftest import TINY, tiny_config
+
+STEPS = 10  # per episode
+
+
+def test_the_dataset_round_trips_through_minari_with_its_metadata(tiny_collection, monkeypatch):
+    config, result = tiny_collection
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(result.out_dir / "minari"))
+    dataset = minari.load_dataset("mbrl_gym/cartpole-swingup-sac-v0")
+    assert dataset.total_episodes == 9 and dataset.total_steps == 90
+    episode = dataset[4]
+    assert episode.observations.shape == (STEPS + 1, 5) and episode.observations.dtype == np.float32
+    assert episode.actions.shape == (STEPS, 1)
+    assert not episode.terminations.any() and episode.truncations.tolist() == [False] * 9 + [True]
+    assert episode.infos["state"].shape == (STEPS + 1, 7) and episode.infos["state"].dtype == np.float64
+    assert episode.infos["dense_reward"].shape == episode.infos["task_reward"].shape == (STEPS,)
+    assert episode.infos["snapshot"].tolist() == [1] * (STEPS + 1)  # episodes 3..5 are snapshot 1's
+    attrs = next(dataset.storage.get_episode_metadata([4]))
+    assert attrs["snapshot"] == 1 and attrs["snapshot_step"] == result.snapshots[1]["timestep"]
+    assert attrs["seed"] == derive_seed(3, 1, 1, 1)
+
+    meta = dataset.storage.metadata["mbrl_gym"]
+    plan = plan_collection(config)
+    assert meta["task"] == "cartpole-swingup" and meta["env_id"] == "mbrl_gym/cartpole-swingup-v0"
+    assert meta["control_dt"] == 0.05 and meta["physics_dt"] == 0.01 and meta["episode_steps"] == STEPS
+    assert meta["snapshot_steps"] == list(plan.snapshot_steps) == [s["timestep"] for s in meta["snapshots"]]
+    assert meta["hyperparameters"]["learning_starts"] == 40
+    assert meta["hyperparameters"]["policy_kwargs"]["net_arch"] == [16, 16]
+    assert meta["seeds"]["seed"] == 3 and meta["versions"]["stable-baselines3"]
+    assert meta["collect_config"] == config.comparable()
+    assert all(np.isfinite(s["mean_return"]) for s in meta["snapshots"])
+    # Minari's normalised score with the stored reference scores is mbrl_gym's score / 1000.
+    score = minari.get_normalized_score(dataset, np.array([episode.rewards.sum()]))[0] * 1000
+    assert score == pytest.approx(attrs["score"])
+    env = dataset.recover_environment()
+    assert env.unwrapped.control_dt == 0.05 and env.unwrapped.max_episode_steps == STEPS
+
+
+def test_every_stored_step_replays_exactly_in_the_simulator(tiny_collection):
+    _, result = tiny_collection
+    data = load_episodes(result.out_dir)
+    env = gym.make("mbrl_gym/cartpole-swingup-v0", control_timestep=0.05, time_limit_s=0.5)
+    base = env.unwrapped
+    reward_fn = base.spec_task.reward
+    for episode in data:
+        obs, _ = env.reset(seed=episode.seed)
+        np.testing.assert_array_equal(obs, episode.observations[0])
+        np.testing.assert_array_equal(base.get_state(), episode.states[0])
+        for t in range(len(episode)):
+            base.set_state(episode.states[t])
+            obs, reward, terminated, truncated, info = env.step(episode.actions[t])
+            np.testing.assert_array_equal(obs, episode.observations[t + 1])
+            np.testing.assert_array_equal(base.get_state(), episode.states[t + 1])
+            assert reward == episode.rewards[t] == episode.infos["dense_reward"][t]
+            assert info["task_reward"] == episode.infos["task_reward"][t]
+            assert (terminated, truncated) == (episode.terminations[t], episode.truncations[t])
+        # The env computes rewards from the float64 observation; the stored ones are float32.
+        recomputed = reward_fn(episode.observations[1:].astype(np.float64), episode.actions)
+        np.testing.assert_allclose(recomputed, episode.infos["dense_reward"], atol=1e-6)
+        assert episode.metadata["score"] == pytest.approx(episode.rewards.sum() * 1000 / STEPS)
+    env.close()
+
+
+def test_each_episode_was_acted_by_its_snapshot_with_sampled_actions(tiny_collection):
+    _, result = tiny_collection
+    data = load_episodes(result.out_dir)
+    policies = [SAC.load(result.out_dir / s["path"]) for s in result.snapshots]
+    for episode in (data[0], data[4], data[8]):
+        j = episode.id % 3
+
+        def replay(policy, deterministic=False, episode=episode, j=j):
+            torch.manual_seed(derive_seed(3, 2, episode.snapshot, j))
+            return np.stack([policy.predict(o, deterministic=deterministic)[0] for o in episode.observations[:-1]])
+
+        np.testing.assert_array_equal(replay(policies[episode.snapshot]), episode.actions)
+        other = policies[(episode.snapshot + 1) % 3]
+        assert not np.array_equal(replay(other), episode.actions)
+        assert not np.array_equal(replay(policies[episode.snapshot], deterministic=True), episode.actions)
+
+
+def test_the_training_stream_holds_every_training_step(tiny_collection):
+    _, result = tiny_collection
+    stream = load_episodes(result.out_dir / "minari" / "mbrl_gym" / "cartpole-swingup-sac-training-v0")
+    assert stream.num_steps == 200 and len(stream) == 20  # 200 training steps in 10-step episodes
+    assert stream.info.metadata["kind"] == "training_stream"
+    env = gym.make("mbrl_gym/cartpole-swingup-v0", control_timestep=0.05, time_limit_s=0.5)
+    for episode in (stream[0], stream[19]):
+        env.reset(seed=0)
+        for t in range(len(episode)):
+            env.unwrapped.set_state(episode.states[t])
+            obs, reward, *_ = env.step(episode.actions[t])
+            np.testing.assert_array_equal(obs, episode.observations[t + 1])
+            assert reward == episode.infos["dense_reward"][t]  # SB3's VecEnv rounds rewards to float32
+            assert reward == pytest.approx(episode.rewards[t], rel=1e-6)
+
+
+class Interrupt(Exception):
+    pass
+
+
+class StopAt(BaseCallback):
+    def __init__(self, timestep):
+        super().__init__()
+        self.timestep = timestep
+
+    def _on_step(self):
+        if self.num_timesteps >= self.timestep:
+            raise Interrupt(f"killed at timestep {self.num_timesteps}")
+        return True
+
+
+def assert_same_episodes(a, b):
+    assert len(a) == len(b)
+    for x, y in zip(a, b, strict=True):
+        assert (x.id, x.seed, x.snapshot, x.snapshot_step) == (y.id, y.seed, y.snapshot, y.snapshot_step)
+        for name in ("observations", "actions", "rewards", "terminations", "truncations"):
+            np.testing.assert_array_equal(getattr(x, name), getattr(y, name), err_msg=name)
+        assert x.infos.keys() == y.infos.keys()
+        for key in x.infos:
+            np.testing.assert_array_equal(x.infos[key], y.infos[key], err_msg=key)
+
+
+def test_a_run_killed_in_training_and_in_rollouts_resumes_to_the_same_dataset(tiny_collection, tmp_path, monkeypatch):
+    config, reference = tiny_collection
+    out = tmp_path / "run"
+    with pytest.raises(Interrupt):
+        collect(config, out, progress=False, log=None, callback=StopAt(reference.snapshots[1]["timestep"] - 5))
+    progress = json.loads((out / "progress.json").read_text())
+    assert len(progress["snapshots"]) == 1 and not progress["dataset_path"]  # snapshot 0 was committed
+    assert not list(out.rglob("*.tmp"))
+
+    calls = {"n": 0}
+    record = collect_module.record_episode
+
+    def dies_on_the_fifth(*args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == 5:
+            raise Interrupt("killed in rollouts")
+        return record(*args, **kwargs)
+
+    monkeypatch.setattr(collect_module, "record_episode", dies_on_the_fifth)
+    with pytest.raises(Interrupt):
+        collect(config, out, progress=False, log=None)
+    assert len(list((out / "episodes").rglob("*.npz"))) == 4
+    monkeypatch.setattr(collect_module, "record_episode", record)
+
+    resumed = collect(config, out, progress=False, log=None)
+    assert [s["timestep"] for s in resumed.snapshots] == [s["timestep"] for s in reference.snapshots]
+    assert [s["mean_return"] for s in resumed.snapshots] == [s["mean_return"] for s in reference.snapshots]
+    assert resumed.summary == reference.summary
+    assert_same_episodes(load_episodes(out), load_episodes(reference.out_dir))
+    last = SAC.load(out / resumed.snapshots[-1]["path"]).policy.state_dict()
+    reference_last = SAC.load(reference.out_dir / reference.snapshots[-1]["path"]).policy.state_dict()
+    assert all(torch.equal(last[k], reference_last[k]) for k in last)
+    assert not (out / "checkpoint" / "state_0.pkl").exists()  # only the last checkpoint is kept
+
+
+def test_a_rerun_with_another_config_is_refused_by_field(tiny_collection):
+    config, result = tiny_collection
+    with pytest.raises(ValueError, match=r"another config \(seed: 3 -> 4\)"):
+        collect(config.replace(seed=4), result.out_dir, progress=False, log=None)
+
+
+@pytest.mark.parametrize(
+    "changes, message",
+    [
+        (dict(task="cartpole-swingupp"), "unknown task 'cartpole-swingupp'.*did you mean cartpole-swingup"),
+        (dict(algo="dqn"), "unknown algorithm 'dqn'"),
+        (dict(n_snapshots=0), "n_snapshots must be a positive integer"),
+        (dict(snapshot_steps=(10, 20)), "snapshot_steps lists 2 timesteps but n_snapshots is 3"),
+        (dict(dataset_id="mine"), "must end in -v<N>"),
+        (dict(reward="sparse"), "reward must be"),
+    ],
+)
+def test_bad_configs_are_refused_by_name(changes, message):
+    with pytest.raises(ValueError, match=message):
+        tiny_config(**changes)
+
+
+@pytest.mark.parametrize(
+    "changes, message",
+    [
+        (dict(total_timesteps=25), r"3 snapshots do not fit in 20 training timesteps.*every one training episode"),
+        (dict(total_timesteps=5), "shorter than one training episode"),
+        (dict(snapshot_steps=(10, 25, 40), total_timesteps=40), r"\[25\] do not fall on a training boundary"),
+        (dict(algo="ppo", total_timesteps=100), "shorter than one rollout"),
+        (dict(control_dt=0.033), "not a whole multiple"),
+    ],
+)
+def test_snapshots_that_do_not_fit_the_timesteps_are_refused(changes, message):
+    with pytest.raises(ValueError, match=message):
+        plan_collection(tiny_config(**changes))
+
+
+@pytest.mark.parametrize("algo, hyperparams", [("td3", {"learning_starts": 10}), ("ppo", {"n_steps": 20}), ("tqc", {})])
+def test_td3_ppo_and_tqc_collect_too(algo, hyperparams, tmp_path):
+    hyperparams = {**hyperparams, "batch_size": 10, "policy_kwargs": {"net_arch": [8]}}
+    config = CollectConfig(
+        task="cartpole-swingup",
+        algo=algo,
+        total_timesteps=40,
+        n_snapshots=2,
+        episodes_per_snapshot=1,
+        control_dt=0.05,
+        time_limit_s=0.5,
+        hyperparams=hyperparams,
+    )
+    result = collect(config, tmp_path, progress=False, log=None)
+    data = load_episodes(tmp_path)
+    assert result.dataset_id == f"mbrl_gym/cartpole-swingup-{algo}-v0"
+    assert len(data) == 2 and data.snapshots == [0, 1] and data.info.metadata["algo"] == algo
+    if algo == "td3":  # a deterministic actor explores with the configured Gaussian noise in rollouts too
+        assert "NormalActionNoise" in data.info.metadata["hyperparameters"]["action_noise"]
+
+
+def _torchrl_replay(result, tmp_path, monkeypatch):
+    from torchrl.data.datasets.minari_data import MinariExperienceReplay
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(result.out_dir / "minari"))
+    return MinariExperienceReplay(
+        "mbrl_gym/cartpole-swingup-sac-v0", batch_size=8, root=tmp_path / "torchrl", load_from_local_minari=True
+    )
+
+
+def _leaves(td):
+    return {k: (tuple(v.shape), v.dtype) for k, v in td.items(include_nested=True, leaves_only=True)}
+
+
+def test_torchrl_reads_the_dataset_and_our_adapter_matches_its_layout_with_the_data(
+    tiny_collection, tmp_path, monkeypatch
+):
+    from mbrl_gym.data.torchrl_io import replay_buffer, to_tensordict
+
+    _, result = tiny_collection
+    replay = _torchrl_replay(result, tmp_path, monkeypatch)
+    data = load_episodes(result.out_dir)
+    theirs, ours = replay[:], to_tensordict(data)
+    assert len(theirs) == 90 and _leaves(ours) == _leaves(theirs)
+    first = data[0]
+    np.testing.assert_array_equal(ours["observation"][:10].numpy(), first.observations[:-1])
+    np.testing.assert_array_equal(ours["next", "observation"][:10].numpy(), first.observations[1:])
+    np.testing.assert_array_equal(ours["info", "state"][:10].numpy(), first.states[:-1])
+    np.testing.assert_array_equal(ours["next", "info", "dense_reward"][:10].numpy(), first.infos["dense_reward"])
+    assert ours["next", "truncated"][:10, 0].tolist() == [False] * 9 + [True]
+    assert ours["episode"][-1] == 8
+    batch = replay_buffer(data, batch_size=8).sample()
+    assert batch.batch_size[0] == 8 and batch["next", "observation"].shape == (8, 5)
+
+
+@pytest.mark.xfail(strict=True, reason="torchrl 0.14.1 memmap_like()s the filled data away: all zeros")
+def test_torchrl_minari_experience_replay_returns_the_data(tiny_collection, tmp_path, monkeypatch):
+    _, result = tiny_collection
+    storage = _torchrl_replay(result, tmp_path, monkeypatch)[:]
+    first = load_episodes(result.out_dir)[0]
+    np.testing.assert_array_equal(storage["observation"][:10].numpy(), first.observations[:-1])
+
+
+def test_the_cli_resumes_a_finished_collection_and_prints_its_summary(tiny_collection, tmp_path, capsys):
+    _, result = tiny_collection
+    out = tmp_path / "copy"
+    shutil.copytree(result.out_dir, out)
+    args = [
+        "collect",
+        "--task",
+        TINY["task"],
+        "--timesteps",
+        str(TINY["total_timesteps"]),
+        "--snapshots",
+        str(TINY["n_snapshots"]),
+        "--episodes-per-snapshot",
+        str(TINY["episodes_per_snapshot"]),
+        "--control-dt",
+        "0.05",
+        "--time-limit-s",
+        "0.5",
+        "--seed",
+        "3",
+        "--hyperparams",
+        json.dumps(TINY["hyperparams"]),
+        "--log-transitions",
+        "--no-progress",
+        "--out",
+        str(out),
+    ]
+    assert main(args) == 0
+    printed = capsys.readouterr().out
+    assert "normalised score of 3 episodes each" in printed and "mbrl_gym/cartpole-swingup-sac-v0" in printed
+    assert main([*args[:-2], "--seed", "4", "--out", str(out)]) == 2
+    assert "another config (seed: 3 -> 4)" in capsys.readouterr().err
+    assert main(["collect", "--task", "walker-walkk", "--out", str(tmp_path / "x")]) == 2
+    assert "unknown task 'walker-walkk'" in capsys.readouterr().err
