@@ -146,6 +146,44 @@ def _cmd_collect(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_train_model(args: argparse.Namespace) -> int:
+    from mbrl_gym.models.fit import train_from_dataset
+
+    model_overrides = {k: v for k, v in {"n_members": args.members, "dt": args.dt}.items() if v is not None}
+    if args.hidden:
+        model_overrides["hidden_sizes"] = tuple(args.hidden)
+    training_overrides = {
+        k: v
+        for k, v in {
+            "multi_step_horizon": args.horizon,
+            "n_updates": args.updates,
+            "eval_every": args.eval_every,
+            "input_noise": args.input_noise,
+            "horizon_schedule": args.schedule,
+            "seed": args.seed,
+            "device": args.device,
+        }.items()
+        if v is not None
+    }
+    out = args.out or f"runs/models/{args.kind}"
+    result = train_from_dataset(
+        args.dataset,
+        kind=args.kind,
+        out_dir=out,
+        snapshots=args.snapshots,
+        model_overrides=model_overrides,
+        training_overrides=training_overrides,
+        progress=not args.no_progress,
+    )
+    best = next(h for h in result.history if h["update"] == result.best_update)
+    print(
+        f"best at update {result.best_update}: test 1-step MSE {best['one_step_mse']:.3g}, "
+        f"{best['trajectory_steps']}-step trajectory MSE {best['trajectory_mse']:.3g} (normalised, ensemble mean)"
+    )
+    print(f"model in {out}/model.pt ({result.samples_per_s:.0f} samples/s)")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="mbrl-gym", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -190,6 +228,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="collection folder (default runs/collect/<task>-<algo>-seed<seed>); reruns resume")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_collect)
+
+    p = sub.add_parser("train-model", help="train a dynamics ensemble on a collected dataset")
+    p.add_argument("--dataset", required=True, help="a collect output folder, a Minari dataset folder or id")
+    p.add_argument("--kind", choices=["deterministic", "stochastic"], default="deterministic")
+    p.add_argument("--out", help="run folder (default runs/models/<kind>); reruns resume")
+    p.add_argument("--snapshots", type=int, nargs="+", help="train on these snapshots' episodes only")
+    p.add_argument("--horizon", type=int, help="multi-step loss horizon H (default: Table 1)")
+    p.add_argument("--schedule", choices=["constant", "linear"], help="grow H linearly over training")
+    p.add_argument("--input-noise", type=float, help="input noise lambda (default: Table 1)")
+    p.add_argument("--updates", type=int, help="gradient updates")
+    p.add_argument("--eval-every", type=int, help="updates between validations and checkpoints")
+    p.add_argument("--members", type=int, help="ensemble members")
+    p.add_argument("--hidden", type=int, nargs="+", help="hidden layer widths, e.g. 128 128")
+    p.add_argument("--dt", type=float, help="model time step in s (a multiple of the data's)")
+    p.add_argument("--seed", type=int)
+    p.add_argument("--device", help="auto (default), cpu or cuda")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_cmd_train_model)
 
     p = sub.add_parser("demo", help="the main job on a small default")
     p.add_argument("--task", default="cartpole-swingup")

@@ -1,0 +1,63 @@
+"""Train a dynamics model from a collected dataset: the library side of ``mbrl-gym train-model``."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+from mbrl_gym.envs.task_spec import get_task_spec
+from mbrl_gym.models.config import ModelKind, model_preset
+from mbrl_gym.models.data import Trajectories
+from mbrl_gym.models.trainer import FitResult, train_model
+
+
+def train_from_dataset(
+    source: Any,
+    kind: ModelKind = "deterministic",
+    out_dir: str | Path | None = None,
+    snapshots: Iterable[int] | int | None = None,
+    model_overrides: dict[str, Any] | None = None,
+    training_overrides: dict[str, Any] | None = None,
+    progress: bool = True,
+) -> FitResult:
+    """Fit the task's Table 1 model of ``kind`` (with overrides) on a dataset's training episodes,
+    validating on its held-out ones (the split stored with the dataset).
+
+    Args:
+        source: what :func:`mbrl_gym.data.load_episodes` accepts (a collection folder, a Minari id, ...).
+        kind: ``"deterministic"`` or ``"stochastic"``.
+        out_dir: where ``model.pt``, its JSON, metrics, TensorBoard logs and the resumable training
+            state go.
+        snapshots: train on these snapshots' episodes only (the paper's dataset-quality study).
+        model_overrides, training_overrides: fields of :class:`ModelConfig` / :class:`TrainingConfig`.
+    """
+    from mbrl_gym.data.loader import load_episodes
+
+    episodes = load_episodes(source, snapshots=snapshots)
+    task = episodes.info.task
+    if task is None:
+        raise ValueError(f"dataset {episodes.info.dataset_id} does not say which task it comes from")
+    spec = get_task_spec(task)
+    model_config, training = model_preset(task, kind)
+    model_config = model_config.replace(**(model_overrides or {}))
+    training = training.replace(**(training_overrides or {}))
+    episodes.check_compatible(spec, control_dt=model_config.dt)
+    train, test = episodes.split()
+    meta = {
+        "task": spec.name,
+        "dataset": episodes.info.dataset_id,
+        "snapshots": sorted({e.snapshot for e in episodes if e.snapshot is not None}),
+        "observation_layout": spec.layout.sizes(),
+        "train_episodes": len(train),
+        "test_episodes": len(test),
+    }
+    return train_model(
+        Trajectories.from_episodes(train),
+        Trajectories.from_episodes(test),
+        model_config,
+        training,
+        out_dir,
+        meta,
+        progress,
+    )

@@ -1,0 +1,77 @@
+"""Training from a collected dataset, through the library call and the CLI."""
+
+import pytest
+
+from mbrl_gym.cli import main
+from mbrl_gym.data import CollectConfig, collect
+from mbrl_gym.models import load_model
+from mbrl_gym.models.fit import train_from_dataset
+
+SMALL_MODEL = {"hidden_sizes": (16, 16), "n_members": 2, "dt": 0.05}
+SMALL_TRAINING = {"n_updates": 20, "eval_every": 10, "batch_size": 16, "multi_step_horizon": 2}
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    config = CollectConfig(
+        task="cartpole-swingup",
+        algo="sac",
+        total_timesteps=120,
+        n_snapshots=2,
+        episodes_per_snapshot=3,
+        control_dt=0.05,
+        time_limit_s=1.0,
+        seed=0,
+        hyperparams={"learning_starts": 40, "batch_size": 16, "policy_kwargs": {"net_arch": [16, 16]}},
+    )
+    out = tmp_path_factory.mktemp("collection") / "run"
+    collect(config, out, progress=False, log=None)
+    return out
+
+
+def test_train_from_dataset_writes_a_loadable_model_with_its_task(dataset, tmp_path):
+    result = train_from_dataset(
+        dataset, out_dir=tmp_path / "m", model_overrides=SMALL_MODEL, training_overrides=SMALL_TRAINING, progress=False
+    )
+    model, meta = load_model(tmp_path / "m")
+    assert meta["task"] == "cartpole-swingup" and meta["data_dt"] == pytest.approx(0.05)
+    assert meta["train_episodes"] + meta["test_episodes"] == 6 and meta["snapshots"] == [0, 1]
+    assert (model.obs_dim, model.action_dim, model.n_members) == (5, 1, 2)
+    assert result.history[-1]["trajectory_steps"] == 10  # 0.5 s at 0.05 s
+    only_first = train_from_dataset(
+        dataset, snapshots=[0], model_overrides=SMALL_MODEL, training_overrides=SMALL_TRAINING, progress=False
+    )
+    assert only_first.history
+
+
+def test_model_step_must_be_a_multiple_of_the_data_step(dataset):
+    with pytest.raises(ValueError, match="not a whole multiple"):
+        train_from_dataset(
+            dataset, model_overrides={**SMALL_MODEL, "dt": 0.01}, training_overrides=SMALL_TRAINING, progress=False
+        )
+
+
+def test_train_model_command(dataset, tmp_path, capsys):
+    args = [
+        "train-model",
+        "--dataset",
+        str(dataset),
+        "--out",
+        str(tmp_path / "cli"),
+        "--updates",
+        "10",
+        "--eval-every",
+        "10",
+        "--members",
+        "2",
+        "--hidden",
+        "16",
+        "--dt",
+        "0.05",
+        "--horizon",
+        "2",
+        "--no-progress",
+    ]
+    assert main(args) == 0
+    assert "trajectory MSE" in capsys.readouterr().out
+    assert (tmp_path / "cli" / "model.pt").exists() and (tmp_path / "cli" / "model.json").exists()
