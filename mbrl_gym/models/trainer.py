@@ -94,7 +94,8 @@ def evaluate_model(
     model.eval()
     device = next(model.parameters()).device
     one_obs, one_act = test.windows(1, max_windows=max_windows * 5, seed=seed)
-    steps = max(1, round(trajectory_horizon_s / test.dt))
+    # Short test episodes (early in online learning) cap the trajectory length.
+    steps = min(max(1, round(trajectory_horizon_s / test.dt)), max(len(a) for a in test.actions))
     traj_obs, traj_act = test.windows(steps, max_windows=max_windows, seed=seed)
     one = trajectory_mse(model, one_obs.to(device), one_act.to(device))
     traj = trajectory_mse(model, traj_obs.to(device), traj_act.to(device))
