@@ -171,7 +171,8 @@ def collect(
         log: where one-line messages go (None for silence).
     """
     log = log or (lambda *_: None)
-    paths = _Paths(Path(out_dir))
+    # Absolute: Minari's size accounting joins relative paths twice.
+    paths = _Paths(Path(out_dir).expanduser().resolve())
     paths.root.mkdir(parents=True, exist_ok=True)
     with _exclusive(paths.root):
         _check_config(config, paths)

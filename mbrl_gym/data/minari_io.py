@@ -65,6 +65,7 @@ def write_dataset(
     """
     import minari
 
+    root = Path(root).expanduser().resolve()  # Minari's size accounting breaks on relative paths
     batches = iter(batches)
     first = next(batches, None)
     if not first:

@@ -210,7 +210,7 @@ def test_snapshots_that_do_not_fit_the_timesteps_are_refused(changes, message):
 
 
 @pytest.mark.parametrize("algo, hyperparams", [("td3", {"learning_starts": 10}), ("ppo", {"n_steps": 20}), ("tqc", {})])
-def test_td3_ppo_and_tqc_collect_too(algo, hyperparams, tmp_path):
+def test_td3_ppo_and_tqc_collect_too(algo, hyperparams, tmp_path, monkeypatch):
     hyperparams = {**hyperparams, "batch_size": 10, "policy_kwargs": {"net_arch": [8]}}
     config = CollectConfig(
         task="cartpole-swingup",
@@ -222,8 +222,9 @@ def test_td3_ppo_and_tqc_collect_too(algo, hyperparams, tmp_path):
         time_limit_s=0.5,
         hyperparams=hyperparams,
     )
-    result = collect(config, tmp_path, progress=False, log=None)
-    data = load_episodes(tmp_path)
+    monkeypatch.chdir(tmp_path)
+    result = collect(config, "out", progress=False, log=None)  # a relative folder, as the CLI gets it
+    data = load_episodes("out")
     assert result.dataset_id == f"mbrl_gym/cartpole-swingup-{algo}-v0"
     assert len(data) == 2 and data.snapshots == [0, 1] and data.info.metadata["algo"] == algo
     if algo == "td3":  # a deterministic actor explores with the configured Gaussian noise in rollouts too
@@ -306,3 +307,37 @@ def test_the_cli_resumes_a_finished_collection_and_prints_its_summary(tiny_colle
     assert "another config (seed: 3 -> 4)" in capsys.readouterr().err
     assert main(["collect", "--task", "walker-walkk", "--out", str(tmp_path / "x")]) == 2
     assert "unknown task 'walker-walkk'" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_a_collect_process_killed_with_sigkill_resumes_to_the_same_dataset(tiny_collection, tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    config, reference = tiny_collection
+    out = tmp_path / "killed"
+    args = [sys.executable, "-m", "mbrl_gym.cli", "collect", "--task", config.task, "--out", str(out), "--no-progress"]
+    args += ["--timesteps", "200", "--snapshots", "3", "--episodes-per-snapshot", "3", "--seed", "3"]
+    args += ["--control-dt", "0.05", "--time-limit-s", "0.5", "--log-transitions"]
+    args += ["--hyperparams", json.dumps(TINY["hyperparams"])]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    process = subprocess.Popen(args, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 60
+    progress = out / "progress.json"
+    # Kill it as soon as the first snapshot is committed, wherever it is then.
+    while time.monotonic() < deadline and process.poll() is None:
+        if progress.exists() and json.loads(progress.read_text())["snapshots"]:
+            break
+        time.sleep(0.05)
+    process.send_signal(signal.SIGKILL)
+    process.wait(timeout=30)
+    assert process.returncode == -signal.SIGKILL, process.stderr.read().decode()[-2000:]
+    assert (out / ".lock").exists()  # a killed run leaves its lock behind
+    assert not json.loads(progress.read_text())["dataset_path"]
+
+    resumed = collect(config, out, progress=False, log=None)  # takes over the dead process's lock
+    assert resumed.summary == reference.summary
+    assert_same_episodes(load_episodes(out), load_episodes(reference.out_dir))
