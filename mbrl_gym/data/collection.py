@@ -109,6 +109,7 @@ class CollectResult:
 
 def plan_collection(config: CollectConfig) -> CollectionPlan:
     """Resolve a config: the env's timing, the snapshot timesteps (clear errors where they do not fit)."""
+    _check_hyperparams(config)
     env_id = make_env_id(*config.task.split("-", 1))
     kwargs = config.env_kwargs()
     env = gym.make(env_id, **kwargs)  # ValueError for a bad control step or time limit
@@ -175,8 +176,8 @@ def collect(
     paths = _Paths(Path(out_dir).expanduser().resolve())
     paths.root.mkdir(parents=True, exist_ok=True)
     with _exclusive(paths.root):
+        plan = plan_collection(config)  # before config.json is written, so a refused config leaves no trace
         _check_config(config, paths)
-        plan = plan_collection(config)
         if plan.total_timesteps != config.total_timesteps:
             log(f"training for {plan.total_timesteps} timesteps ({config.total_timesteps} rounded to whole episodes)")
         state = _read_progress(paths)
@@ -337,6 +338,17 @@ def _rng_state(model: BaseAlgorithm, seeders: list[EpisodeSeeds]) -> dict[str, A
         "action_space": model.action_space.np_random.bit_generator.state,
         "next_episodes": [s.next_episode for s in seeders],
     }
+
+
+def _check_hyperparams(config: CollectConfig) -> None:
+    import inspect
+
+    cls = algorithm_class(config.algo)
+    ours = {"self", "policy", "env", "seed", "device", "tensorboard_log", "verbose", "_init_setup_model"}
+    known = set(inspect.signature(cls.__init__).parameters) - ours
+    unknown = sorted(set(config.hyperparams) - known)
+    if unknown:
+        raise ValueError(f"{cls.__name__} has no hyperparameter(s) {unknown}; it takes {sorted(known)}")
 
 
 def _default_arg(algo: str, name: str) -> Any:

@@ -178,6 +178,12 @@ def test_a_rerun_with_another_config_is_refused_by_field(tiny_collection):
         collect(config.replace(seed=4), result.out_dir, progress=False, log=None)
 
 
+def test_a_refused_config_leaves_no_trace_in_the_folder(tmp_path):
+    with pytest.raises(ValueError, match="do not fit"):
+        collect(tiny_config(total_timesteps=25), tmp_path, progress=False, log=None)
+    assert not (tmp_path / "config.json").exists() and not (tmp_path / ".lock").exists()
+
+
 @pytest.mark.parametrize(
     "changes, message",
     [
@@ -200,8 +206,9 @@ def test_bad_configs_are_refused_by_name(changes, message):
         (dict(total_timesteps=25), r"3 snapshots do not fit in 20 training timesteps.*every one training episode"),
         (dict(total_timesteps=5), "shorter than one training episode"),
         (dict(snapshot_steps=(10, 25, 40), total_timesteps=40), r"\[25\] do not fall on a training boundary"),
-        (dict(algo="ppo", total_timesteps=100), "shorter than one rollout"),
+        (dict(algo="ppo", total_timesteps=100, hyperparams={}), "shorter than one rollout"),
         (dict(control_dt=0.033), "not a whole multiple"),
+        (dict(hyperparams={"learning_rat": 1e-3}), r"SAC has no hyperparameter\(s\) \['learning_rat'\]"),
     ],
 )
 def test_snapshots_that_do_not_fit_the_timesteps_are_refused(changes, message):
