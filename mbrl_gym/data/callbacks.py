@@ -163,13 +163,18 @@ class TransitionLogger(BaseCallback):
 
     Args:
         info_keys: per-step info entries to keep (missing ones are skipped).
+        chunk_steps: vectorised steps gathered into one block of arrays at a time (memory, not results).
         verbose: SB3's verbosity.
     """
 
-    def __init__(self, info_keys: Sequence[str] = ("task_reward", "dense_reward"), verbose: int = 0):
+    def __init__(
+        self, info_keys: Sequence[str] = ("task_reward", "dense_reward"), chunk_steps: int = 4096, verbose: int = 0
+    ):
         super().__init__(verbose)
         self.info_keys = tuple(info_keys)
+        self.chunk_steps = int(chunk_steps)
         self._steps: list[dict[str, Any]] = []
+        self._chunks: list[dict[str, np.ndarray]] = []
         self._episode: np.ndarray | None = None  # per env: index of its current episode
         self._next_episode = 0
         self._prev_state: list[np.ndarray | None] = []
@@ -217,6 +222,8 @@ class TransitionLogger(BaseCallback):
             if all(key in info for info in infos):
                 step[key] = np.asarray([info[key] for info in infos], dtype=np.float64)
         self._steps.append(step)
+        if len(self._steps) >= self.chunk_steps:
+            self._compact()
         for i, done in enumerate(dones):
             if done:
                 self._start_episode(i, self.training_env.reset_infos[i])
@@ -233,7 +240,7 @@ class TransitionLogger(BaseCallback):
 
     def __len__(self) -> int:
         """Transitions recorded (over all envs)."""
-        return sum(len(s["rewards"]) for s in self._steps)
+        return sum(len(s["rewards"]) for s in self._steps) + sum(len(c["rewards"]) for c in self._chunks)
 
     def transitions(self) -> dict[str, np.ndarray]:
         """All transitions, step-major then env: arrays with a leading axis of ``len(self)``.
@@ -243,14 +250,23 @@ class TransitionLogger(BaseCallback):
         model's timestep counter after the step), ``states``/``next_states`` where recorded, and the
         ``info_keys`` found.
         """
-        if not self._steps:
+        self._compact()
+        if not self._chunks:
             return {}
+        keys = [k for k in self._chunks[0] if all(k in c for c in self._chunks)]
+        return {k: np.concatenate([c[k] for c in self._chunks]) for k in keys}
+
+    def _compact(self) -> None:
+        # Per-step dicts of small arrays cost ~2 KB a step in Python objects; chunks cost the raw bytes.
+        if not self._steps:
+            return
         n_envs = len(self._steps[0]["rewards"])
         keys = [k for k in self._steps[0] if k != "timestep" and all(k in s for s in self._steps)]
-        out = {k: np.concatenate([s[k] for s in self._steps]) for k in keys}
-        out["env"] = np.tile(np.arange(n_envs), len(self._steps))
-        out["timestep"] = np.repeat([s["timestep"] for s in self._steps], n_envs)
-        return out
+        chunk = {k: np.concatenate([s[k] for s in self._steps]) for k in keys}
+        chunk["env"] = np.tile(np.arange(n_envs), len(self._steps))
+        chunk["timestep"] = np.repeat([s["timestep"] for s in self._steps], n_envs)
+        self._chunks.append(chunk)
+        self._steps.clear()
 
     def episodes(self, include_unfinished: bool = False) -> list[Episode]:
         """The recorded transitions as episodes, in the order they started (see :func:`episodes_from_transitions`)."""
@@ -265,6 +281,7 @@ class TransitionLogger(BaseCallback):
     def clear(self) -> None:
         """Forget the recorded steps (episodes in progress keep their indices)."""
         self._steps.clear()
+        self._chunks.clear()
 
 
 class TqdmProgress(BaseCallback):

@@ -95,7 +95,7 @@ def test_snapshot_callback_rejects_bad_requests(tmp_path):
 
 def test_transition_log_equals_the_replay_buffer_and_the_simulator(tmp_path):
     model = SAC("MlpPolicy", make_env(record_state=True), seed=0, **SMALL_SAC)
-    logger = TransitionLogger()
+    logger = TransitionLogger(chunk_steps=7)  # several chunks and a partial one
     model.learn(45, callback=logger)  # 4 whole episodes and a running one
     data = logger.transitions()
     n = len(logger)
