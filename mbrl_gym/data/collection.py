@@ -96,7 +96,8 @@ class CollectResult:
         dataset_path: the dataset's folder (holds ``data/``).
         snapshots: per snapshot: index, timestep, mean training return and score, wall time.
         summary: per snapshot: rollout score mean/p20/p80/min/max (env reward and dm_control's).
-        wall_s: seconds spent training, rolling out, and in all (summed over resumed runs).
+        wall_s: seconds spent training, rolling out, and in all: the work kept, summed over resumed runs (a
+            killed run's unfinished snapshot or episode is redone and counted once).
     """
 
     out_dir: Path
@@ -243,8 +244,7 @@ def _train(config, plan, paths, state, progress, callback, log) -> None:
             atomic_write_bytes(paths.root / checkpoint["replay_buffer"], pickle.dumps(model.replay_buffer))
         atomic_write_bytes(paths.root / checkpoint["state"], pickle.dumps(_rng_state(model, seeders)))
         if logger is not None:
-            checkpoint_stream = f"training_stream/segment_{index}.npz"
-            logger.save_npz(paths.root / checkpoint_stream)
+            logger.save_npz(paths.root / f"training_stream/segment_{index}.npz")
         mean_return, mean_score, n_episodes = _training_return(model, config.return_window)
         if index == 0:
             state["hyperparameters"] = describe_hyperparams(model)
