@@ -332,14 +332,18 @@ def test_a_collect_process_killed_with_sigkill_resumes_to_the_same_dataset(tiny_
     args += ["--hyperparams", json.dumps(TINY["hyperparams"])]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     process = subprocess.Popen(args, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    deadline = time.monotonic() + 60
+    # Generous: a loaded machine (parallel tests, background jobs) starts Python and torch slowly.
+    deadline = time.monotonic() + 300
     progress = out / "progress.json"
     # Kill it as soon as the first snapshot is committed, wherever it is then.
+    committed = False
     while time.monotonic() < deadline and process.poll() is None:
         if progress.exists() and json.loads(progress.read_text())["snapshots"]:
+            committed = True
             break
-        time.sleep(0.05)
+        time.sleep(0.02)
     process.send_signal(signal.SIGKILL)
+    assert committed, f"the collection never committed a snapshot: {process.stderr.read().decode()[-2000:]}"
     process.wait(timeout=30)
     assert process.returncode == -signal.SIGKILL, process.stderr.read().decode()[-2000:]
     assert (out / ".lock").exists()  # a killed run leaves its lock behind
