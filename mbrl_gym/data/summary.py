@@ -10,20 +10,7 @@ from typing import Any
 import numpy as np
 
 from mbrl_gym.common.io import atomic_write_bytes
-
-
-def percentiles(values: Sequence[float]) -> dict[str, float]:
-    """Mean, 20th/80th percentiles, min and max (the paper's summary)."""
-    array = np.asarray(values, dtype=np.float64)
-    if array.size == 0:
-        raise ValueError("no values to summarise")
-    return {
-        "mean": float(array.mean()),
-        "p20": float(np.percentile(array, 20)),
-        "p80": float(np.percentile(array, 80)),
-        "min": float(array.min()),
-        "max": float(array.max()),
-    }
+from mbrl_gym.common.stats import percentiles
 
 
 def snapshot_summary(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:

@@ -9,6 +9,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from mbrl_gym.common.stats import percentiles
 from mbrl_gym.planning.mpc_policy import MPCPolicy
 
 
@@ -67,18 +68,6 @@ def run_episode(env: gym.Env, policy: MPCPolicy, seed: int, progress: Any = None
         replan_time_s=float(np.median(replans)) if replans else 0.0,
         reward_discrepancy=[float(d.reward_discrepancy) for d in history if d.reward_discrepancy is not None],
     )
-
-
-def percentiles(values: list[float]) -> dict[str, float]:
-    """Mean and 20th/80th percentiles, the paper's summary."""
-    array = np.asarray(values, dtype=np.float64)
-    return {
-        "mean": float(array.mean()),
-        "p20": float(np.percentile(array, 20)),
-        "p80": float(np.percentile(array, 80)),
-        "min": float(array.min()),
-        "max": float(array.max()),
-    }
 
 
 def summarize(results: list[EpisodeResult]) -> dict[str, Any]:

@@ -3,8 +3,9 @@ import json
 import numpy as np
 import pytest
 
+from mbrl_gym.common.stats import percentiles
 from mbrl_gym.evaluation import EvaluationConfig, evaluate, summarize
-from mbrl_gym.evaluation.episodes import EpisodeResult, percentiles
+from mbrl_gym.evaluation.episodes import EpisodeResult
 from mbrl_gym.planning import planner_preset
 
 PLANNER = planner_preset("cartpole-swingup", n_particles=20, horizon_s=0.3, point_dt=0.1)
