@@ -116,10 +116,9 @@ class SimulatorDynamics(Dynamics):
         arrays = {}
         for name in self.observer.fields:
             rows = after - 1 if name in _STATE_FIELDS else after
-            values = out[name][:, rows]
+            values = out[name][:, rows]  # fancy indexing: a copy, safe to edit
             if name == "sensordata" and self._acc_sensors.any():
                 # Acceleration sensors (touch) keep the value of the last substep, as in dm_control.
-                values = values.copy()
                 values[..., self._acc_sensors] = out[name][:, after - 1][..., self._acc_sensors]
             arrays[name] = values.reshape(n_seq * horizon, *values.shape[2:])
         fields = BatchedFields(self.env.model, arrays)
