@@ -84,6 +84,16 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _model_label(model: str) -> str:
+    """``true``, or the run folder's name of a learned model (``runs/models/det-H20/model.pt`` -> ``det-H20``)."""
+    if model == "true":
+        return model
+    from pathlib import Path
+
+    path = Path(model)
+    return (path.parent if path.suffix == ".pt" else path).name or "model"
+
+
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from mbrl_gym.evaluation import EvaluationConfig, evaluate
     from mbrl_gym.planning import planner_preset
@@ -98,8 +108,9 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         control_dt=args.control_dt,
         time_limit_s=args.time_limit_s,
         n_threads=args.threads,
+        device=args.device,
     )
-    out = args.out or f"runs/evaluate/{args.task}-{args.model}-seed{args.seed}"
+    out = args.out or f"runs/evaluate/{args.task}-{_model_label(args.model)}-seed{args.seed}"
     summary = evaluate(config, planner, out_dir=out, progress=not args.no_progress)
     score, task_score = summary["score"], summary["task_score"]
     print(
@@ -195,7 +206,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("evaluate", help="plan on a task for some episodes and report normalised scores")
     p.add_argument("--task", required=True, help="e.g. cartpole-swingup")
-    p.add_argument("--model", default="true", help="'true' plans with the simulator")
+    p.add_argument("--model", default="true", help="'true' plans with the simulator; else a model.pt or its run folder")
+    p.add_argument("--device", default="cpu", help="torch device of a learned model: cpu, cuda or auto")
     p.add_argument("--episodes", type=int, default=3)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", help="run folder (default runs/evaluate/<task>-<model>-seed<seed>); reruns resume")

@@ -18,7 +18,7 @@ from mbrl_gym.common.io import atomic_write_json, atomic_write_text
 from mbrl_gym.envs.task_spec import env_id, parse_task_name
 from mbrl_gym.evaluation.episodes import EpisodeResult, run_episode, summarize
 from mbrl_gym.planning.config import PlannerConfig, planner_preset
-from mbrl_gym.planning.mpc_policy import true_model_policy
+from mbrl_gym.planning.mpc_policy import learned_model_policy, true_model_policy
 
 
 @dataclass(frozen=True)
@@ -27,13 +27,15 @@ class EvaluationConfig(JsonConfig):
 
     Attributes:
         task: e.g. ``"cartpole-swingup"``.
-        model: ``"true"`` (the simulator); learned models are given by path.
+        model: ``"true"`` (the simulator), or the path of a trained model (``model.pt`` or its
+            run folder, as ``mbrl-gym train-model`` writes).
         episodes: number of episodes, seeds ``seed, seed + 1, ...``.
         seed: first environment seed (the planner is seeded with it too).
         control_dt: the environment's control step; default the planner's replan interval
             (the paper's setting) or dm_control's.
         time_limit_s: episode length; default dm_control's full length.
         n_threads: MuJoCo threads for true-model rollouts.
+        device: torch device of a learned model (``"cpu"``, ``"cuda"``; ``"auto"``: CUDA when present).
     """
 
     task: str
@@ -43,6 +45,7 @@ class EvaluationConfig(JsonConfig):
     control_dt: float | None = None
     time_limit_s: float | None = None
     n_threads: int = 2
+    device: str = "cpu"
 
 
 def _versions() -> dict[str, str]:
@@ -73,8 +76,7 @@ def evaluate(
     ``episodes.csv``, ``summary.json``, a reward-discrepancy histogram and TensorBoard logs."""
     domain, task = parse_task_name(config.task)
     planner = planner_preset(f"{domain}-{task}") if planner is None else planner
-    if config.model != "true":
-        raise ValueError(f"model {config.model!r}: only the true model ('true') is available")
+    model_record = None if config.model == "true" else _model_record(config.model)
     control_dt = config.control_dt or planner.replan_interval_s
     env_kwargs: dict[str, Any] = {}
     if control_dt is not None:
@@ -86,6 +88,8 @@ def evaluate(
     out = Path(out_dir) if out_dir is not None else None
     done: dict[int, EpisodeResult] = {}
     record = {"evaluation": config.to_dict(), "planner": planner.to_dict(), "env_kwargs": env_kwargs}
+    if model_record is not None:
+        record["learned_model"] = model_record
     writer = None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
@@ -113,7 +117,19 @@ def evaluate(
 
         steps = env.unwrapped.max_episode_steps or 0
         bar = tqdm(total=steps * len(todo), desc=f"{domain}-{task} ({config.model})", unit="step", mininterval=2)
-    policy = true_model_policy(env, planner, seed=config.seed, n_threads=config.n_threads)
+    if config.model == "true":
+        policy = true_model_policy(env, planner, seed=config.seed, n_threads=config.n_threads)
+    else:
+        from mbrl_gym.models.trainer import resolve_device
+
+        policy = learned_model_policy(
+            config.model,
+            planner,
+            task=f"{domain}-{task}",
+            control_dt=env.unwrapped.control_dt,
+            seed=config.seed,
+            device=str(resolve_device(config.device)),
+        )
     for seed in todo:
         result = run_episode(env, policy, seed, progress=bar)
         done[seed] = result
@@ -136,6 +152,19 @@ def evaluate(
     if writer is not None:
         writer.close()
     return summary
+
+
+def _model_record(model: str) -> dict[str, Any]:
+    """What identifies a learned model in an evaluation's config: its file and a content hash,
+    so resuming with a retrained model at the same path is refused."""
+    import hashlib
+
+    path = Path(model)
+    path = path / "model.pt" if path.is_dir() else path
+    if not path.is_file():
+        raise FileNotFoundError(f"model {model!r}: no such checkpoint (give 'true' or a model.pt / its run folder)")
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()[:16]
+    return {"path": str(path), "sha256_16": digest}
 
 
 def _read_episodes(path: Path) -> list[EpisodeResult]:

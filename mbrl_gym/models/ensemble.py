@@ -94,6 +94,7 @@ class DynamicsEnsemble(nn.Module):
             EnsembleLinear(self.n_members, a, b) for a, b in zip(sizes, sizes[1:], strict=False)
         )
         self.activation = _ACTIVATIONS[config.activation]()
+        self._activation_inplace = _ACTIVATIONS[config.activation](inplace=True)  # inference only
         self.head = EnsembleLinear(self.n_members, sizes[-1], obs_dim * (2 if self.stochastic else 1))
 
     # -- statistics ---------------------------------------------------------------------------------
@@ -148,8 +149,14 @@ class DynamicsEnsemble(nn.Module):
         generator: torch.Generator | None = None,
     ) -> torch.Tensor:
         """Open-loop predictions ``[E, B, T, obs_dim]`` from ``obs0`` ``[E, B, obs_dim]`` (or
-        ``[B, obs_dim]``, shared by all members) under ``actions`` ``[E, B, T, A]`` (or ``[B, T, A]``)."""
+        ``[B, obs_dim]``, shared by all members) under ``actions`` ``[E, B, T, A]`` (or ``[B, T, A]``).
+
+        Without gradients, deterministic predictions take a fused path (:meth:`_fused_rollout`)
+        that gives the same numbers to float rounding in about half the time.
+        """
         obs = obs0.expand(self.n_members, *obs0.shape[-2:]) if obs0.dim() == 2 else obs0
+        if not torch.is_grad_enabled() and not (sample and self.stochastic):
+            return self._fused_rollout(obs, actions)
         if actions.dim() == 3:
             actions = actions.expand(self.n_members, *actions.shape)
         predictions = []
@@ -157,6 +164,58 @@ class DynamicsEnsemble(nn.Module):
             obs = self.step(obs, actions[:, :, t], sample, generator)
             predictions.append(obs)
         return torch.stack(predictions, dim=2)
+
+    def _fused_rollout(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """The mean prediction of :meth:`rollout`, rearranged for speed on CPU (same numbers to
+        float rounding):
+
+        - the standardisers and ``dt`` are folded into the first and last layers, and
+          activations run in place;
+        - the network's input is kept transposed, ``[E, O + A, B]``: a matmul with a 5-column
+          output is several times slower than the same product with its operands swapped;
+        - ``bmm`` + ``add_`` instead of ``baddbmm``, which first copies its broadcast input;
+        - the batch is cut into ``s`` chunks so the ``E * s`` matmuls of a ``bmm`` share out
+          evenly over the threads (5 members on 2 threads leave one idle 1/6 of the time).
+        """
+        n_obs, first = self.obs_dim, self.hidden[0]
+        n_members, n_seq, n_steps = obs.shape[0], obs.shape[1], actions.shape[-2]
+        threads = torch.get_num_threads() if obs.device.type == "cpu" else 1
+        chunks = threads // math.gcd(n_members, threads)
+        if chunks < 1 or n_seq % chunks:
+            chunks = 1
+        in_scale = 1 / torch.cat([self.obs_norm.std, self.action_norm.std])
+        in_shift = torch.cat([self.obs_norm.mean, self.action_norm.mean]) * in_scale
+        w_in = first.weight * in_scale[:, None]  # [E, O + A, H]
+        b_in = first.bias - (in_shift @ first.weight)[:, None]  # [E, 1, H]
+        # The mean half of the head only: next = obs + dt * (out * std_f + mean_f), transposed.
+        head_w = (self.head.weight[..., :n_obs] * (self.dt * self.target_norm.std)).transpose(1, 2)
+        head_b = (self.head.bias[..., :n_obs] * self.target_norm.std + self.target_norm.mean) * self.dt
+        head_b = head_b.transpose(1, 2)
+        layers = [(w_in, b_in), *((layer.weight, layer.bias) for layer in self.hidden[1:]), (head_w, head_b)]
+        # Member e's weights serve its chunks e * s ... e * s + s - 1.
+        layers = [(w.repeat_interleave(chunks, 0), b.repeat_interleave(chunks, 0)) for w, b in layers]
+        (w_in, b_in), hidden, (head_w, head_b) = layers[0], layers[1:-1], layers[-1]
+        activation = self._activation_inplace
+        per_chunk = n_seq // chunks
+        # [(E,) B, T, A] -> [T, E * s, A, B / s]
+        actions = actions.expand(n_members, *actions.shape[-3:]) if actions.dim() == 3 else actions
+        actions_t = actions.reshape(n_members * chunks, per_chunk, n_steps, -1).permute(2, 0, 3, 1).contiguous()
+        inputs = obs.new_empty(n_members * chunks, n_obs + self.action_dim, per_chunk)
+        inputs[:, :n_obs] = obs.reshape(n_members * chunks, per_chunk, n_obs).transpose(1, 2)
+        out = obs.new_empty(n_steps, n_members * chunks, n_obs, per_chunk)
+        for t in range(n_steps):
+            inputs[:, n_obs:] = actions_t[t]
+            h = activation(torch.bmm(inputs.transpose(1, 2), w_in).add_(b_in))
+            for weight, bias in hidden:
+                h = activation(torch.bmm(h, weight).add_(bias))
+            x_t = torch.bmm(head_w, h.transpose(1, 2), out=out[t]).add_(inputs[:, :n_obs]).add_(head_b)
+            inputs[:, :n_obs] = x_t
+        # [T, E * s, O, B / s] -> [E, B, T, O]
+        return (
+            out.view(n_steps, n_members, chunks, n_obs, per_chunk)
+            .permute(1, 2, 4, 0, 3)
+            .reshape(n_members, n_seq, n_steps, n_obs)
+        )
 
     def input_noise(self, obs: torch.Tensor, scale: float, generator: torch.Generator | None = None) -> torch.Tensor:
         """``obs`` plus ``scale * L_D @ omega``, omega standard normal (noise along the data's covariance)."""

@@ -31,6 +31,7 @@ class LearnedDynamics(Dynamics):
         device: where to run; default the model's.
         sample: draw the stochastic model's noise (default True; ignored for deterministic models).
         seed: seeds that noise.
+        task: the task's name, for records (``from_checkpoint`` sets it).
     """
 
     def __init__(
@@ -43,6 +44,7 @@ class LearnedDynamics(Dynamics):
         device: str | torch.device | None = None,
         sample: bool = True,
         seed: int = 0,
+        task: str | None = None,
     ):
         if reward.obs_dim != model.obs_dim or reward.action_dim != model.action_dim:
             raise ValueError(
@@ -59,6 +61,7 @@ class LearnedDynamics(Dynamics):
         self.action_substeps = int(action_substeps)
         self.sample = sample and model.stochastic
         self.generator = torch.Generator(device=self.device).manual_seed(seed)
+        self.task = task
 
     @classmethod
     def from_checkpoint(
@@ -78,6 +81,7 @@ class LearnedDynamics(Dynamics):
             spec.action_high,
             action_substeps=int(meta.get("action_substeps", 1)),
             device=device,
+            task=spec.name,
             **kwargs,
         )
 

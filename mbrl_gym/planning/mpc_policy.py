@@ -306,3 +306,40 @@ def true_model_policy(
 
         policy.env = DummyVecEnv([lambda: env])
     return policy
+
+
+def learned_model_policy(
+    model: str | Any,
+    config: PlannerConfig | None = None,
+    task: str | None = None,
+    control_dt: float | None = None,
+    seed: int | None = 0,
+    device: str | None = None,
+    tensorboard_log: str | None = None,
+    terminal_value: TerminalValue | None = None,
+) -> MPCPolicy:
+    """An :class:`MPCPolicy` planning with a trained ensemble: a checkpoint path (``model.pt`` or
+    its run folder) or a :class:`~mbrl_gym.planning.learned.LearnedDynamics`.
+
+    Args:
+        model: the model to plan with.
+        config: planner settings; default the Table 1 preset of ``task``.
+        task: the task whose reward is planned on; default the one the model was trained for.
+        control_dt: the environment's control step in seconds; default the planner's replan
+            interval (the paper runs its environments at that step).
+        seed: seeds the planner's sampling and the stochastic model's noise.
+        device: torch device of the model (default CPU).
+    """
+    from mbrl_gym.planning.config import planner_preset
+    from mbrl_gym.planning.learned import LearnedDynamics
+
+    if isinstance(model, LearnedDynamics):
+        dynamics = model
+    else:
+        dynamics = LearnedDynamics.from_checkpoint(model, task=task, device=device, seed=0 if seed is None else seed)
+    if config is None:
+        if (task or dynamics.task) is None:
+            raise ValueError("give the planner config or the task whose Table 1 preset to use")
+        config = planner_preset(task or dynamics.task)
+    control_dt = control_dt or config.replan_interval_s or dynamics.dt / dynamics.action_substeps
+    return MPCPolicy(dynamics, config, control_dt, terminal_value, seed, tensorboard_log)

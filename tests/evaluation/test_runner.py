@@ -42,7 +42,7 @@ def test_corrupt_episode_log_is_a_clear_error(tmp_path):
 
 
 def test_unknown_model_and_task_are_clear_errors():
-    with pytest.raises(ValueError, match="only the true model"):
+    with pytest.raises(FileNotFoundError, match="no such checkpoint"):
         evaluate(small(model="nope.pt"), PLANNER, progress=False)
     with pytest.raises(ValueError, match="unknown task"):
         evaluate(small(task="cartpole-swing"), PLANNER, progress=False)
@@ -60,3 +60,31 @@ def test_summary_statistics():
     assert percentiles([1.0])["p80"] == 1.0
     with pytest.raises(ValueError):
         summarize([])
+
+
+def _saved_cartpole_model(path, seed=0):
+    import torch
+
+    from mbrl_gym.models import DynamicsEnsemble, ModelConfig, save_model
+
+    torch.manual_seed(seed)
+    model = DynamicsEnsemble(ModelConfig(hidden_sizes=(16,), n_members=2, dt=0.01), 5, 1)
+    obs = torch.randn(100, 5)
+    model.fit_statistics(obs, torch.rand(100, 1) * 2 - 1, obs + 0.01 * torch.randn(100, 5))
+    save_model(model, path / "model.pt", {"task": "cartpole-swingup"})
+    return model
+
+
+def test_evaluate_with_a_learned_model_records_it_and_refuses_a_changed_one(tmp_path):
+    _saved_cartpole_model(tmp_path / "model")
+    out = tmp_path / "run"
+    summary = evaluate(small(model=str(tmp_path / "model"), episodes=1), PLANNER, out_dir=out, progress=False)
+    assert summary["model"] == str(tmp_path / "model") and summary["episodes"] == 1
+    record = json.loads((out / "config.json").read_text())["learned_model"]
+    assert record["path"].endswith("model.pt") and len(record["sha256_16"]) == 16
+    # The policy planned with the model: its predicted rewards are the model's, not the simulator's.
+    episode = json.loads((out / "episodes.jsonl").read_text().splitlines()[0])
+    assert episode["steps"] == 20 and max(abs(d) for d in episode["reward_discrepancy"]) > 1e-6
+    _saved_cartpole_model(tmp_path / "model", seed=1)  # retrained in place
+    with pytest.raises(ValueError, match="another config"):
+        evaluate(small(model=str(tmp_path / "model"), episodes=1), PLANNER, out_dir=out, progress=False)

@@ -94,3 +94,38 @@ def test_model_config_validation():
         ModelConfig(sigma_min=1.0, sigma_max=0.5)
     assert ModelConfig.from_dict(ModelConfig(hidden_sizes=[8, 8]).to_dict()).hidden_sizes == (8, 8)
     assert math.isclose(ModelConfig().dt, 0.01)
+
+
+@pytest.mark.parametrize(
+    "kind, hidden, activation, n_seq, per_member_actions, threads",
+    [
+        ("deterministic", (32, 32), "silu", 12, False, 2),
+        ("deterministic", (16,), "relu", 7, True, 2),  # odd batch: no chunking
+        ("deterministic", (8, 8, 8), "elu", 12, False, 1),
+        ("stochastic", (16, 16), "relu", 10, False, 3),  # the mean of the Gaussian head
+    ],
+)
+def test_fused_inference_rollout_equals_stepping_the_model(
+    kind, hidden, activation, n_seq, per_member_actions, threads
+):
+    torch.manual_seed(0)
+    model = DynamicsEnsemble(ModelConfig(kind=kind, hidden_sizes=hidden, activation=activation, n_members=5), 4, 2)
+    obs = torch.randn(300, 4) * 3 + 1
+    model.fit_statistics(obs, torch.randn(300, 2) * 0.5, obs + 0.02 * torch.randn(300, 4))
+    obs0 = torch.randn(n_seq, 4)
+    actions = torch.randn(5, n_seq, 6, 2) if per_member_actions else torch.randn(n_seq, 6, 2)
+    expected = obs0.expand(5, n_seq, 4)
+    steps = []
+    for t in range(6):  # the training path, one model.step at a time
+        expected = model.step(expected, actions[..., t, :].expand(5, n_seq, 2))
+        steps.append(expected)
+    expected = torch.stack(steps, dim=2).detach()
+    previous = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        with torch.inference_mode():
+            fused = model.rollout(obs0, actions)
+    finally:
+        torch.set_num_threads(previous)
+    assert fused.shape == (5, n_seq, 6, 4)
+    torch.testing.assert_close(fused, expected, rtol=1e-4, atol=1e-5)
