@@ -4,7 +4,7 @@ from mbrl_gym.planning.cem import CEMPlanner, PlanResult
 from mbrl_gym.planning.config import PAPER_PRESETS, PlannerConfig, planner_preset
 from mbrl_gym.planning.dynamics import Dynamics, Rollout
 from mbrl_gym.planning.learned import LearnedDynamics
-from mbrl_gym.planning.mpc_policy import MPCPolicy, StepDiagnostics, true_model_policy
+from mbrl_gym.planning.mpc_policy import MPCPolicy, StepDiagnostics, learned_model_policy, true_model_policy
 from mbrl_gym.planning.plans import PlanGrid
 from mbrl_gym.planning.simulator import SimulatorDynamics
 
@@ -21,5 +21,6 @@ __all__ = [
     "SimulatorDynamics",
     "StepDiagnostics",
     "planner_preset",
+    "learned_model_policy",
     "true_model_policy",
 ]
