@@ -47,40 +47,16 @@ def _cmd_envs(args: argparse.Namespace) -> int:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    import gymnasium as gym
-    import numpy as np
+    from mbrl_gym.demo import DemoConfig, run_demo
 
-    import mbrl_gym  # noqa: F401  (registers the environments)
-    from mbrl_gym.planning import planner_preset, true_model_policy
-
-    config = planner_preset(args.task)
-    env = gym.make(f"mbrl_gym/{args.task}-v0", control_timestep=config.replan_interval_s, time_limit_s=args.seconds)
-    rng = np.random.default_rng(args.seed)
-    env.reset(seed=args.seed)
-    done, info = False, {}
-    while not done:
-        _, _, terminated, truncated, info = env.step(rng.uniform(-1, 1, env.action_space.shape).astype(np.float32))
-        done = terminated or truncated
-    random_score = info["task_score"]
-
-    policy = true_model_policy(env, config, seed=args.seed)
-    obs, _ = env.reset(seed=args.seed)
-    done = False
-    from tqdm.auto import tqdm
-
-    with tqdm(total=env.unwrapped.max_episode_steps, desc=f"{args.task}: MPC with the true model", unit="step") as bar:
-        while not done:
-            action, _ = policy.predict(obs)
-            obs, _, terminated, truncated, info = env.step(action)
-            done = terminated or truncated
-            bar.update(1)
-    replans = [d.planning_time_s for d in policy.diagnostics() if d.replanned]
-    print(
-        f"{args.task}, {args.seconds:g} s episode (seed {args.seed}), normalised score (dm_control reward):\n"
-        f"  random actions          {random_score:7.1f}\n"
-        f"  CEM-MPC, true model     {info['task_score']:7.1f}   ({1000 * np.median(replans):.0f} ms per replan)"
+    config = (
+        DemoConfig.quick(task=args.task, seed=args.seed) if args.quick else DemoConfig(task=args.task, seed=args.seed)
     )
-    env.close()
+    if args.seconds is not None:
+        config = config.replace(episode_s=args.seconds)
+    run_demo(
+        config, args.out or f"runs/demo/{args.task}{'-quick' if args.quick else ''}", progress=not args.no_progress
+    )
     return 0
 
 
@@ -259,10 +235,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_train_model)
 
-    p = sub.add_parser("demo", help="the main job on a small default")
+    p = sub.add_parser(
+        "demo", help="the whole pipeline on a small default: dataset, model, planning with it and the true model"
+    )
     p.add_argument("--task", default="cartpole-swingup")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--seconds", type=float, default=3.0, help="episode length in s")
+    p.add_argument("--seconds", type=float, help="episode length in s (default: dm_control's)")
+    p.add_argument("--quick", action="store_true", help="a seconds-long smoke version")
+    p.add_argument("--out", help="output folder (default runs/demo/<task>); reruns resume")
+    p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_demo)
     return parser
 

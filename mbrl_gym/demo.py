@@ -1,0 +1,215 @@
+"""The whole pipeline on a small default: data -> model -> planning with it and with the simulator.
+
+``mbrl-gym demo`` (and ``make demo``) runs :func:`run_demo`: collect a small multi-snapshot SAC
+dataset on cartpole-swingup, train a small deterministic ensemble with the multi-step loss, plan
+with it and with the true model, and print a side-by-side table. Every stage writes into its own
+folder under ``out_dir`` and resumes there, so a second run only prints the table.
+"""
+
+from __future__ import annotations
+
+import io
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mbrl_gym.common.config import JsonConfig
+from mbrl_gym.common.io import atomic_write_bytes, atomic_write_json
+
+
+@dataclass(frozen=True)
+class DemoConfig(JsonConfig):
+    """Sizes of the demo's stages (defaults: about 10 minutes on 2 CPU cores).
+
+    Attributes:
+        task: the task.
+        sac_timesteps: SAC training steps of the data-collecting agent.
+        n_snapshots: agent snapshots rolled out into the dataset (the first acts almost at random).
+        episodes_per_snapshot: recorded episodes per snapshot.
+        model_updates: gradient updates of the ensemble.
+        multi_step_horizon: H of the multi-step loss (None: Table 1's).
+        n_members: ensemble members.
+        eval_episodes: planned episodes per model.
+        episode_s: length of the planned episodes, seconds (None: dm_control's).
+        seed: seeds every stage.
+    """
+
+    task: str = "cartpole-swingup"
+    sac_timesteps: int = 20_000
+    n_snapshots: int = 3
+    episodes_per_snapshot: int = 10
+    model_updates: int = 3000
+    multi_step_horizon: int | None = None
+    n_members: int = 5
+    eval_episodes: int = 1
+    episode_s: float | None = None
+    seed: int = 0
+
+    @classmethod
+    def quick(cls, **overrides: Any) -> DemoConfig:
+        """A seconds-long version for smoke tests."""
+        sizes = dict(
+            sac_timesteps=600,
+            n_snapshots=2,
+            episodes_per_snapshot=2,
+            model_updates=30,
+            multi_step_horizon=2,
+            n_members=2,
+            episode_s=0.3,
+        )
+        return cls(**{**sizes, **overrides})
+
+
+def run_demo(config: DemoConfig, out_dir: str | Path = "runs/demo", progress: bool = True) -> dict[str, Any]:
+    """Run (or resume) the demo into ``out_dir`` and return its summary; prints the table."""
+    from mbrl_gym.data import CollectConfig, collect
+    from mbrl_gym.data.loader import load_episodes
+    from mbrl_gym.envs.task_spec import get_task_spec
+    from mbrl_gym.evaluation.open_loop import open_loop_predictions, plot_open_loop
+    from mbrl_gym.evaluation.runner import EvaluationConfig, evaluate
+    from mbrl_gym.models.checkpoint import load_model
+    from mbrl_gym.models.data import Trajectories
+    from mbrl_gym.models.fit import train_from_dataset
+    from mbrl_gym.planning.config import planner_preset
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(out / "demo_config.json", config.to_dict())
+    timings: dict[str, float] = {}
+    planner = planner_preset(config.task)
+
+    started = time.perf_counter()
+    print(f"[1/4] collecting a {config.n_snapshots}-snapshot SAC dataset ({config.sac_timesteps} training steps)")
+    collected = collect(
+        CollectConfig(
+            task=config.task,
+            total_timesteps=config.sac_timesteps,
+            n_snapshots=config.n_snapshots,
+            episodes_per_snapshot=config.episodes_per_snapshot,
+            seed=config.seed,
+            control_dt=planner.replan_interval_s,
+            time_limit_s=config.episode_s,
+            hyperparams={"learning_starts": min(1000, config.sac_timesteps // 4)},
+        ),
+        out / "data",
+        progress=progress,
+        log=None,
+    )
+    timings["collect_s"] = time.perf_counter() - started
+
+    started = time.perf_counter()
+    print(f"[2/4] training a {config.n_members}-member deterministic ensemble ({config.model_updates} updates)")
+    training = {"n_updates": config.model_updates, "eval_every": max(1, config.model_updates // 6)}
+    if config.multi_step_horizon is not None:
+        training["multi_step_horizon"] = config.multi_step_horizon
+    fit = train_from_dataset(
+        str(out / "data"),
+        "deterministic",
+        out / "model",
+        model_overrides={"n_members": config.n_members},
+        training_overrides={**training, "seed": config.seed},
+        progress=progress,
+    )
+    timings["train_s"] = time.perf_counter() - started
+    best = next(h for h in fit.history if h["update"] == fit.best_update)
+
+    # The open-loop check on held-out episodes: what the model's trajectory MSE looks like.
+    episodes = load_episodes(str(out / "data"))
+    _, test = episodes.split()
+    model, _ = load_model(out / "model" / "model.pt")
+    prediction = open_loop_predictions(
+        model, Trajectories.from_episodes(test), horizon_s=min(1.0, 0.5 * (config.episode_s or 10.0))
+    )
+    layout = get_task_spec(config.task).layout.sizes()
+    plot_open_loop(
+        prediction,
+        out / "open_loop.png",
+        labels=_dim_labels(layout, model.obs_dim)[:4],
+        title=f"{config.task}: held-out episodes, recorded (black) vs model (blue)",
+    )
+
+    results = {}
+    for label, model_ref in (("learned", str(out / "model")), ("true", "true")):
+        started = time.perf_counter()
+        print(f"[{3 if label == 'learned' else 4}/4] planning with the {label} model")
+        results[label] = evaluate(
+            EvaluationConfig(
+                task=config.task,
+                model=model_ref,
+                episodes=config.eval_episodes,
+                seed=config.seed,
+                time_limit_s=config.episode_s,
+            ),
+            planner,
+            out / f"evaluate-{label}",
+            progress=progress,
+        )
+        timings[f"evaluate_{label}_s"] = time.perf_counter() - started
+
+    snapshot_scores = [s["task_score"]["mean"] for s in collected.summary]
+    summary = {
+        "task": config.task,
+        "dataset_snapshot_scores": snapshot_scores,
+        "model_trajectory_mse": best["trajectory_mse"],
+        "model_trajectory_s": best["trajectory_steps"] * fit.model.dt,
+        "model_best_update": fit.best_update,
+        "learned": results["learned"],
+        "true": results["true"],
+        "ratio_learned_to_true": results["learned"]["task_score"]["mean"] / results["true"]["task_score"]["mean"],
+        "timings_s": timings,
+    }
+    atomic_write_json(out / "summary.json", summary)
+    _plot_scores(summary, out / "scores.png")
+    print(format_table(summary, config))
+    print(f"results, plots and TensorBoard logs in {out}  (tensorboard --logdir {out})")
+    return summary
+
+
+def format_table(summary: dict[str, Any], config: DemoConfig) -> str:
+    length = f"{config.episode_s:g} s" if config.episode_s else "full-length"
+    learned, true = summary["learned"], summary["true"]
+    rows = [
+        f"{summary['task']}, {length} episodes, normalised score (dm_control reward, max 1000):",
+        *(
+            f"  dataset snapshot {i}        {score:7.1f}   (SAC policy)"
+            for i, score in enumerate(summary["dataset_snapshot_scores"])
+        ),
+        f"  CEM-MPC, learned model    {learned['task_score']['mean']:7.1f}   "
+        f"({1000 * learned['replan_time_s_median']:.0f} ms per replan; {summary['model_trajectory_s']:g} s "
+        f"trajectory MSE {summary['model_trajectory_mse']:.4f})",
+        f"  CEM-MPC, true model       {true['task_score']['mean']:7.1f}   "
+        f"({1000 * true['replan_time_s_median']:.0f} ms per replan)",
+        f"  learned / true            {summary['ratio_learned_to_true']:7.2f}",
+    ]
+    return "\n".join(rows)
+
+
+def _dim_labels(layout: dict[str, int], obs_dim: int) -> list[str]:
+    labels = [f"{key}[{i}]" if size > 1 else key for key, size in layout.items() for i in range(size)]
+    return labels if len(labels) == obs_dim else [f"obs[{d}]" for d in range(obs_dim)]
+
+
+def _plot_scores(summary: dict[str, Any], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = [f"snapshot {i}" for i in range(len(summary["dataset_snapshot_scores"]))] + ["MPC learned", "MPC true"]
+    values = [*summary["dataset_snapshot_scores"], summary["learned"]["task_score"]["mean"]]
+    values.append(summary["true"]["task_score"]["mean"])
+    colors = ["0.6"] * len(summary["dataset_snapshot_scores"]) + ["tab:blue", "tab:green"]
+    fig, ax = plt.subplots(figsize=(6, 3.2))
+    ax.bar(np.arange(len(values)), values, color=colors)
+    ax.set_xticks(np.arange(len(values)), names, rotation=20)
+    ax.set_ylabel("normalised score")
+    ax.set_ylim(0, 1000)
+    ax.set_title(f"{summary['task']}: dataset policies vs planning")
+    fig.tight_layout()
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=110)
+    plt.close(fig)
+    atomic_write_bytes(path, buffer.getvalue())
