@@ -8,7 +8,6 @@ folder under ``out_dir`` and resumes there, so a second run only prints the tabl
 
 from __future__ import annotations
 
-import io
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,7 +16,8 @@ from typing import Any
 import numpy as np
 
 from mbrl_gym.common.config import JsonConfig
-from mbrl_gym.common.io import atomic_write_bytes, atomic_write_json
+from mbrl_gym.common.io import atomic_write_json
+from mbrl_gym.common.plotting import pyplot, save_figure
 
 
 @dataclass(frozen=True)
@@ -193,10 +193,7 @@ def _dim_labels(layout: dict[str, int], obs_dim: int) -> list[str]:
 
 
 def _plot_scores(summary: dict[str, Any], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     names = [f"snapshot {i}" for i in range(len(summary["dataset_snapshot_scores"]))] + ["MPC learned", "MPC true"]
     values = [*summary["dataset_snapshot_scores"], summary["learned"]["task_score"]["mean"]]
@@ -209,7 +206,4 @@ def _plot_scores(summary: dict[str, Any], path: Path) -> None:
     ax.set_ylim(0, 1000)
     ax.set_title(f"{summary['task']}: dataset policies vs planning")
     fig.tight_layout()
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=110)
-    plt.close(fig)
-    atomic_write_bytes(path, buffer.getvalue())
+    save_figure(fig, path)

@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import io
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from mbrl_gym.common.io import atomic_write_bytes
+from mbrl_gym.common.plotting import pyplot, save_figure
 from mbrl_gym.common.stats import percentiles
 
 
@@ -48,10 +47,7 @@ def format_summary(summary: Sequence[dict[str, Any]], title: str) -> str:
 
 def plot_summary(summary: Sequence[dict[str, Any]], path: str | Path, title: str) -> None:
     """Mean with a 20-80 percentile bar and the max of the normalised score per snapshot, as a PNG."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     x = np.arange(len(summary))
     mean = np.array([s["score"]["mean"] for s in summary])
@@ -68,7 +64,4 @@ def plot_summary(summary: Sequence[dict[str, Any]], path: str | Path, title: str
     ax.legend(loc="upper left", fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=110)
-    plt.close(fig)
-    atomic_write_bytes(path, buffer.getvalue())
+    save_figure(fig, path)

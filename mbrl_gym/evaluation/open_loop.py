@@ -7,14 +7,13 @@ trajectory MSE, as numbers and as a plot of a few observation dimensions.
 
 from __future__ import annotations
 
-import io
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from mbrl_gym.common.io import atomic_write_bytes
+from mbrl_gym.common.plotting import pyplot, save_figure
 from mbrl_gym.models.data import Trajectories
 from mbrl_gym.models.ensemble import DynamicsEnsemble
 
@@ -91,10 +90,7 @@ def plot_open_loop(
 ) -> Path:
     """A grid (start states x dimensions) of recorded (black) vs predicted (one line per member,
     ensemble mean dashed) observations, written atomically as PNG."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     n_obs = prediction.real.shape[-1]
     dims = list(range(min(n_obs, 4))) if dims is None else dims
@@ -117,8 +113,4 @@ def plot_open_loop(
                 ax.set_xlabel("time [s]")
     fig.suptitle(title or "open loop: recorded (black) vs predicted (blue: members, dashed: mean)", fontsize=10)
     fig.tight_layout()
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=100)
-    plt.close(fig)
-    atomic_write_bytes(path, buffer.getvalue())
-    return Path(path)
+    return save_figure(fig, path, dpi=100)

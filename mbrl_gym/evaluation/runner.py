@@ -15,6 +15,7 @@ import numpy as np
 
 from mbrl_gym.common.config import JsonConfig
 from mbrl_gym.common.io import atomic_write_json, atomic_write_text
+from mbrl_gym.common.plotting import pyplot, save_figure
 from mbrl_gym.envs.task_spec import env_id, parse_task_name
 from mbrl_gym.evaluation.episodes import EpisodeResult, run_episode, summarize
 from mbrl_gym.planning.config import PlannerConfig, planner_preset
@@ -200,10 +201,7 @@ def _episodes_csv(results: list[EpisodeResult]) -> str:
 
 
 def _plot_discrepancy(results: list[EpisodeResult], path: Path, title: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     values = np.concatenate([np.asarray(r.reward_discrepancy) for r in results])
     fig, ax = plt.subplots(figsize=(5, 3.2))
@@ -213,9 +211,4 @@ def _plot_discrepancy(results: list[EpisodeResult], path: Path, title: str) -> N
     ax.set_ylabel("steps")
     ax.set_title(f"Reward discrepancy: {title}")
     fig.tight_layout()
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=110)
-    plt.close(fig)
-    from mbrl_gym.common.io import atomic_write_bytes
-
-    atomic_write_bytes(path, buffer.getvalue())
+    save_figure(fig, path)
