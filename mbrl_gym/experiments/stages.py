@@ -1,0 +1,144 @@
+"""The work of one stage (collect, train, evaluate), as plain functions of plain dicts, so a process pool or a
+Ray cluster can run them. Each catches its own failure and returns it as data, so one broken run never stops
+the grid. Heavy imports stay inside the functions: a fresh worker pays only for what it runs.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+import traceback
+from pathlib import Path
+from typing import Any
+
+STAGE_MARKER = "experiment_stage.json"
+
+
+def set_threads(threads: int) -> None:
+    """Limit torch (and BLAS/OpenMP, where not yet started) to ``threads`` threads in this process: workers
+    share the machine's cores, and torch's default of one thread per core would oversubscribe them."""
+    threads = max(1, int(threads))
+    for name in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        os.environ[name] = str(threads)
+    import torch
+
+    if torch.get_num_threads() != threads:
+        torch.set_num_threads(threads)
+
+
+def execute(kind: str, payload: dict[str, Any], threads: int) -> dict[str, Any]:
+    """Run stage ``kind`` (``"dataset"``, ``"train"`` or ``"evaluate"``) on ``payload`` with ``threads`` torch
+    threads; returns ``{"ok": True, ...}`` or ``{"ok": False, "error": ..., "traceback": ...}``."""
+    started = time.perf_counter()
+    try:
+        set_threads(threads)
+        import mbrl_gym  # noqa: F401  (registers the environments in a fresh worker)
+
+        stage = {"dataset": run_dataset, "train": run_train, "evaluate": run_evaluation}[kind]
+        return {"ok": True, **stage(payload)}
+    except Exception as error:  # noqa: BLE001  (recorded and reported; the grid goes on)
+        return {
+            "ok": False,
+            "error": f"{type(error).__name__}: {error}",
+            "traceback": traceback.format_exc(),
+            "wall_s": time.perf_counter() - started,
+        }
+
+
+def _read_marker(path: Path, config: dict[str, Any]) -> dict[str, Any] | None:
+    if not path.exists():
+        return None
+    try:
+        marker = json.loads(path.read_text())
+    except json.JSONDecodeError:
+        return None
+    return marker if marker.get("config") == config else None
+
+
+def run_dataset(job: dict[str, Any]) -> dict[str, Any]:
+    """Make sure ``job["path"]`` holds a finished dataset: collect it if missing, finish an interrupted
+    collection with its own stored config, or use a given Minari dataset as it is."""
+    from mbrl_gym.common.io import atomic_write_json
+    from mbrl_gym.data import CollectConfig, collect
+
+    path = Path(job["path"])
+    marker_path = Path(job["marker"])
+    marker = _read_marker(marker_path, job)
+    if marker is not None:
+        return {**marker["result"], "cached": True}
+    started = time.perf_counter()
+    stored = path / "config.json"
+    if stored.exists():
+        config = CollectConfig.load(stored)  # the folder's own config: collect() resumes or returns at once
+    elif path.exists() or job["collect"] is None:
+        if not path.exists():
+            raise FileNotFoundError(f"dataset {str(path)!r} does not exist")
+        config = None  # a Minari dataset given as is
+    else:
+        config = CollectConfig.from_dict(job["collect"])
+    summary = None
+    if config is not None:
+        result = collect(config, path, progress=False, log=None)
+        summary = result.summary
+    outcome = {"path": str(path), "wall_s": time.perf_counter() - started, "snapshots": summary}
+    atomic_write_json(marker_path, {"config": job, "result": outcome})
+    return {**outcome, "cached": False}
+
+
+def run_train(job: dict[str, Any]) -> dict[str, Any]:
+    """Train (or resume, or reuse) the model of a :class:`~mbrl_gym.experiments.plan.TrainJob` (as a dict)."""
+    from mbrl_gym.common.io import atomic_write_json
+    from mbrl_gym.models.fit import train_from_dataset
+
+    out = Path(job["out_dir"])
+    marker = _read_marker(out / STAGE_MARKER, job)
+    if marker is not None:
+        return {**marker["result"], "cached": True}
+    started = time.perf_counter()
+    model = {k: v for k, v in job["model"].items() if k != "kind"}
+    fit = train_from_dataset(
+        job["dataset_path"],
+        kind=job["kind"],
+        out_dir=out,
+        snapshots=job["snapshots"],
+        model_overrides=model,
+        training_overrides=job["training"],
+        progress=False,
+    )
+    metrics = json.loads((out / "metrics.json").read_text())
+    best = next((h for h in metrics["history"] if h["update"] == metrics["best_update"]), metrics["history"][-1])
+    outcome = {
+        "model_dir": str(out),
+        "wall_s": time.perf_counter() - started,
+        "samples_per_s": fit.samples_per_s,
+        "best_update": metrics["best_update"],
+        "best": {k: v for k, v in best.items() if isinstance(v, (int, float, str)) or v is None},
+        "final": {k: v for k, v in metrics["history"][-1].items() if isinstance(v, (int, float, str)) or v is None},
+    }
+    atomic_write_json(out / STAGE_MARKER, {"config": job, "result": outcome})
+    return {**outcome, "cached": False}
+
+
+def run_evaluation(job: dict[str, Any]) -> dict[str, Any]:
+    """Evaluate (or resume) a run: ``job`` holds ``evaluation`` and ``planner`` dicts and ``eval_dir``."""
+    from mbrl_gym.evaluation import EvaluationConfig, evaluate
+    from mbrl_gym.planning.config import PlannerConfig
+
+    started = time.perf_counter()
+    config = EvaluationConfig.from_dict(job["evaluation"])
+    planner = PlannerConfig.from_dict(job["planner"])
+    summary = evaluate(config, planner, out_dir=job["eval_dir"], progress=False)
+    episodes = []
+    wanted = {config.seed + i for i in range(config.episodes)}
+    for line in (Path(job["eval_dir"]) / "episodes.jsonl").read_text().splitlines():
+        if line.strip():
+            record = json.loads(line)
+            if record["seed"] in wanted:
+                record.pop("reward_discrepancy", None)  # kept in the evaluation folder; too long for a summary
+                episodes.append(record)
+    return {
+        "summary": summary,
+        "episodes": sorted(episodes, key=lambda e: e["seed"]),
+        "wall_s": time.perf_counter() - started,
+    }
