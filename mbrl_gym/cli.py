@@ -171,6 +171,43 @@ def _cmd_train_model(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_experiment(args: argparse.Namespace) -> int:
+    from mbrl_gym.experiments import EXPERIMENTS, get_experiment, run_experiment, write_report
+
+    if args.list or not args.name:
+        for name, builder in EXPERIMENTS.items():
+            config = builder(False)
+            print(f"{name:22s} {config.paper_ref:22s} {len(config.variants):3d} variants  {config.description}")
+        return 0 if args.list else 2
+    datasets = {}
+    for item in args.dataset or []:
+        task, sep, path = item.partition("=")
+        if not sep or not task or not path:
+            raise ValueError(f"--dataset takes TASK=PATH, got {item!r}")
+        datasets[task] = path
+    config = get_experiment(args.name, quick=args.quick, tasks=args.tasks, seeds=args.seeds, datasets=datasets)
+    out = args.out or f"runs/experiments/{args.name}" + ("-quick" if args.quick else "")
+    summary = run_experiment(
+        config, out, backend=args.backend, workers=args.workers, address=args.address, progress=not args.no_progress
+    )
+    print(
+        f"{config.name}: {summary.done} runs finished, {summary.skipped} already done, {len(summary.failed)} failed"
+        f" (of {summary.total}); results in {summary.out_dir}"
+    )
+    report = write_report(summary.out_dir)
+    print(report.markdown)
+    return 1 if summary.failed else 0
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from mbrl_gym.experiments import write_report
+
+    report = write_report(args.results_dir)
+    print(report.markdown)
+    print(f"written to {args.results_dir}/report.md, report.json and figure*.png")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="mbrl-gym", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -245,6 +282,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="output folder (default runs/demo/<task>); reruns resume")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_demo)
+
+    p = sub.add_parser("experiment", help="run one of the paper's studies (datasets, models, evaluations), resumable")
+    p.add_argument("name", nargs="?", help="the study, e.g. det-vs-sto (--list shows them)")
+    p.add_argument("--list", action="store_true", help="list the experiments and exit")
+    p.add_argument(
+        "--quick", action="store_true", help="the smoke-test size: tiny dataset, few updates, 0.2 s episodes"
+    )
+    p.add_argument("--tasks", nargs="+", help="tasks to plan on instead of the study's")
+    p.add_argument("--seeds", type=int, nargs="+", help="seeds instead of the study's")
+    p.add_argument("--backend", choices=["local", "ray"], default="local")
+    p.add_argument("--address", help="Ray cluster address (default: start a local Ray)")
+    p.add_argument("--workers", type=int, default=1, help="local worker processes (1: in this process)")
+    p.add_argument("--out", help="results folder (default runs/experiments/<name>[-quick]); reruns skip finished runs")
+    p.add_argument("--dataset", action="append", metavar="TASK=PATH", help="use this collection for TASK")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_cmd_experiment)
+
+    p = sub.add_parser("report", help="tables and figures of an experiment's results folder")
+    p.add_argument("results_dir", help="the folder `mbrl-gym experiment` wrote")
+    p.set_defaults(func=_cmd_report)
     return parser
 
 
