@@ -29,14 +29,17 @@ def _canonical_task(task: str) -> str:
     return f"{domain}-{name}"
 
 
-def _check_overrides(owner: str, kind: str, overrides: dict[str, Any], cls: type[JsonConfig], base: Any) -> None:
-    """Build ``cls`` with the overrides so an unknown field or a bad value fails now, naming where it came from."""
-    if not isinstance(overrides, dict):
-        raise ValueError(f"{owner}: {kind} must be a dict of field -> value, got {type(overrides).__name__}")
+def _check_json(owner: str, kind: str, value: Any) -> None:
+    if not isinstance(value, dict):
+        raise ValueError(f"{owner}: {kind} must be a dict, got {type(value).__name__}")
     try:
-        json.dumps(overrides)
+        json.dumps(value)
     except TypeError as error:
         raise ValueError(f"{owner}: {kind} must hold JSON values: {error}") from None
+
+
+def _check_overrides(owner: str, kind: str, overrides: dict[str, Any], cls: type[JsonConfig], base: Any) -> None:
+    """Build ``cls`` with the overrides so an unknown field or a bad value fails now, naming where it came from."""
     try:
         base.replace(**overrides)
     except (ValueError, TypeError) as error:
@@ -87,6 +90,9 @@ class Variant(JsonConfig):
         if not isinstance(self.label, str) or not self.label.strip():
             raise ValueError(f"a variant needs a non-empty label, got {self.label!r}")
         owner = f"variant {self.label!r}"
+        for name in ("model_overrides", "training_overrides", "planner_overrides", "evaluation_overrides"):
+            _check_json(owner, name, getattr(self, name))
+            object.__setattr__(self, name, _plain(getattr(self, name)))  # equal to itself after a JSON trip
         if self.model not in MODEL_KINDS:
             raise ValueError(f"{owner}: model must be one of {MODEL_KINDS}, got {self.model!r}")
         learned = self.model != "true"
@@ -200,6 +206,9 @@ class ExperimentConfig(JsonConfig):
             raise ValueError(f"{owner}: episodes must be a positive integer, got {self.episodes!r}")
         if self.time_limit_s is not None and not self.time_limit_s > 0:
             raise ValueError(f"{owner}: time_limit_s must be a positive number of seconds, got {self.time_limit_s!r}")
+        for name in ("model_overrides", "training_overrides", "planner_overrides", "collect", "datasets"):
+            _check_json(owner, name, getattr(self, name))
+            object.__setattr__(self, name, _plain(getattr(self, name)))
         _check_overrides(owner, "model_overrides", self.model_overrides, ModelConfig, ModelConfig())
         _check_overrides(owner, "training_overrides", self.training_overrides, TrainingConfig, TrainingConfig())
         _check_overrides(owner, "planner_overrides", self.planner_overrides, PlannerConfig, PlannerConfig())

@@ -43,14 +43,14 @@ FULL_TIMESTEPS = {
 FULL_SEEDS = (0, 1, 2, 3, 4)  # "averaged over five seeds" (every figure caption)
 FULL_EPISODES = 5
 
-# --quick: a tiny dataset (a few hundred SAC steps, 2 snapshots x 3 one-second episodes), 20 updates of a
-# small network, one 0.2 s evaluation episode planned with 8 particles. For smoke runs only: the numbers mean
-# nothing.
+# --quick: a tiny dataset (a few hundred SAC steps, 2 snapshots x 3 half-second episodes: long enough for the
+# 21-observation windows of cartpole's H = 20 at 0.01 s), 20 updates of a small network, one 0.2 s evaluation
+# episode planned with 8 particles. For smoke runs only: the numbers mean nothing.
 QUICK_COLLECT: dict[str, Any] = {
     "total_timesteps": 200,
     "n_snapshots": 2,
     "episodes_per_snapshot": 3,
-    "time_limit_s": 1.0,
+    "time_limit_s": 0.5,
     "hyperparams": {"learning_starts": 50, "batch_size": 16, "policy_kwargs": {"net_arch": [16, 16]}},
 }
 QUICK_MODEL: dict[str, Any] = {"hidden_sizes": (16, 16)}
@@ -324,7 +324,7 @@ def time_step(quick: bool = False) -> ExperimentConfig:
     """Figs. 10-11 / Sec. 7.5: model time steps ``MODEL_DTS_S`` (seconds) for both model types; each step
     runs on the tasks whose dataset step it is a whole multiple of (``DATA_CONTROL_DT``)."""
     tasks = ("cartpole-swingup",) if quick else PAPER_TASKS
-    dts = (0.01, 0.02, 0.04) if quick else MODEL_DTS_S
+    dts = (0.01, 0.02) if quick else MODEL_DTS_S  # 0.5 s quick episodes: 25 steps at 0.02 s, enough for H = 20
     variants = []
     for kind in KINDS:
         for dt in dts:
