@@ -1,0 +1,82 @@
+"""Smoke tests of examples/: each script's main() with tiny budgets (seconds each)."""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+import sys
+from pathlib import Path
+
+import pytest
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+TINY_COLLECT = ["--timesteps", "200", "--episodes", "2", "--seconds", "0.5"]
+
+
+def load_example(name: str):
+    """Import examples/<name>.py as a module (the scripts are not a package)."""
+    spec = importlib.util.spec_from_file_location(f"example_{name}", EXAMPLES / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(autouse=True)
+def _in_tmp(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+
+
+def test_every_example_has_a_smoke_test():
+    tested = {"mpc_true_model", "collect_dataset", "train_and_plan", "model_learning_wrapper", "dyna_learned_env"}
+    scripts = {p.stem for p in EXAMPLES.glob("*.py") if not p.stem.startswith("torchrl_")}
+    assert scripts <= tested, f"examples without a smoke test: {sorted(scripts - tested)}"
+
+
+def test_mpc_true_model():
+    result = load_example("mpc_true_model").main(["--seconds", "0.2", "--particles", "8"])
+    assert 0 <= result["score"] <= 1000 and math.isfinite(result["mean_return"])
+
+
+def test_collect_dataset(tmp_path):
+    out = tmp_path / "collect"
+    result = load_example("collect_dataset").main(
+        [*TINY_COLLECT, "--snapshots", "2", "--learning-starts", "100", "--out", str(out), "--no-progress"]
+    )
+    assert result["episodes"] == 4 and result["train"] == 2 and result["test"] == 2
+    assert (out / "progress.json").is_file()
+
+
+def test_train_and_plan(tmp_path):
+    result = load_example("train_and_plan").main(
+        [*TINY_COLLECT, "--updates", "50", "--particles", "8", "--out", str(tmp_path / "tp"), "--no-progress"]
+    )
+    assert Path(result["model"]).is_file()
+    assert 0 <= result["learned"] <= 1000 and 0 <= result["true"] <= 1000
+
+
+def test_model_learning_wrapper():
+    result = load_example("model_learning_wrapper").main(
+        ["--steps", "200", "--train-every", "200", "--updates", "50", "--members", "2", "--seconds", "0.5"]
+    )
+    assert result["transitions"] == 200 and result["model"].n_members == 2
+    assert math.isfinite(result["trajectory_mse"])
+
+
+def test_dyna_learned_env():
+    result = load_example("dyna_learned_env").main(
+        [
+            "--random-episodes",
+            "2",
+            "--updates",
+            "50",
+            "--agent-steps",
+            "200",
+            "--seconds",
+            "0.5",
+            "--eval-episodes",
+            "1",
+        ]
+    )
+    assert math.isfinite(result["real_return"]) and math.isfinite(result["model_return"])
