@@ -75,8 +75,13 @@ def to_tensordict(episodes: Sequence[Episode]):
     )
 
 
-def replay_buffer(episodes: Sequence[Episode], batch_size: int, **kwargs: Any):
-    """A TorchRL ``TensorDictReplayBuffer`` over :func:`to_tensordict` (kwargs: ``sampler``, ``transform``...)."""
+def replay_buffer(episodes: Sequence[Episode], batch_size: int | None = None, **kwargs: Any):
+    """A TorchRL ``TensorDictReplayBuffer`` over :func:`to_tensordict` (kwargs: ``sampler``, ``transform``...).
+
+    ``batch_size`` is the default of ``sample()``; None when every caller says how many it wants
+    (``mbrl_gym.integrations.torchrl.ReplayBufferSampler`` does). For multi-step windows pass
+    ``sampler=SliceSampler(num_slices=..., strict_length=True)``: it slices along the ``episode`` key.
+    """
     from torchrl.data import TensorDictReplayBuffer
     from torchrl.data.replay_buffers import ImmutableDatasetWriter, TensorStorage
 

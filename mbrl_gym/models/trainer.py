@@ -122,6 +122,7 @@ def train_model(
     out_dir: str | Path | None = None,
     meta: dict[str, Any] | None = None,
     progress: bool = True,
+    sampler: Any | None = None,
 ) -> FitResult:
     """Fit an ensemble on ``train`` and keep the version best on ``test``.
 
@@ -129,6 +130,10 @@ def train_model(
     data's). With ``out_dir``: ``model.pt`` (+ ``.json``) is the best model so far, written at
     every validation; ``training_state.pt`` lets a killed run resume from its last validation;
     ``metrics.json`` holds the history and ``tensorboard/`` the curves.
+
+    ``sampler`` replaces the training windows drawn from ``train``: any object with
+    ``WindowSampler.sample``'s signature (e.g. ``mbrl_gym.integrations.torchrl.ReplayBufferSampler``),
+    drawing at the model's step. ``train`` still gives the data statistics, dt and sizes.
     """
     k = round(model_config.dt / train.dt)
     if k < 1 or abs(k * train.dt - model_config.dt) > 1e-9:
@@ -144,7 +149,10 @@ def train_model(
     model.fit_statistics(*train_k.transitions())
     model.to(device).train()
     optimizer = torch.optim.Adam(model.parameters(), lr=training.learning_rate, weight_decay=training.weight_decay)
-    sampler = WindowSampler(train_k, training.multi_step_horizon, device)
+    if sampler is None:
+        sampler = WindowSampler(train_k, training.multi_step_horizon, device)
+    elif getattr(sampler, "dt", None) is not None and abs(sampler.dt - model_config.dt) > 1e-9:
+        raise ValueError(f"the sampler's data step {sampler.dt} s differs from the model's dt {model_config.dt} s")
     meta = {**(meta or {}), "data_dt": train.dt, "action_substeps": k}
 
     out = Path(out_dir) if out_dir is not None else None
