@@ -44,6 +44,12 @@ def train_from_dataset(
     training = training.replace(**(training_overrides or {}))
     episodes.check_compatible(spec, control_dt=model_config.dt)
     train, test = episodes.split()
+    for part, name in ((train, "training"), (test, "test")):
+        if len(part) == 0:
+            raise ValueError(
+                f"dataset {episodes.info.dataset_id}: its {name} split is empty ({len(episodes)} episodes selected); "
+                "the split is by episode within each snapshot, so record at least 2 episodes per snapshot"
+            )
     meta = {
         "task": spec.name,
         "dataset": episodes.info.dataset_id,

@@ -75,3 +75,17 @@ def test_train_model_command(dataset, tmp_path, capsys):
     assert main(args) == 0
     assert "trajectory MSE" in capsys.readouterr().out
     assert (tmp_path / "cli" / "model.pt").exists() and (tmp_path / "cli" / "model.json").exists()
+
+
+def test_an_empty_split_is_a_clear_error(dataset, monkeypatch):
+    from mbrl_gym.data.loader import EpisodeDataset
+
+    original = EpisodeDataset.split
+
+    def no_test_episodes(self, *args, **kwargs):  # what 1 episode per snapshot gives
+        train, test = original(self, *args, **kwargs)
+        return train, test.select([])
+
+    monkeypatch.setattr(EpisodeDataset, "split", no_test_episodes)
+    with pytest.raises(ValueError, match="test split is empty .* at least 2 episodes per snapshot"):
+        train_from_dataset(dataset, model_overrides=SMALL_MODEL, training_overrides=SMALL_TRAINING, progress=False)
