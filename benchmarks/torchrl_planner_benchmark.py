@@ -24,6 +24,7 @@ What TorchRL's CEMPlanner cannot express, and how the setup compensates:
 - the warm start (shifting the previous plan by the replan interval) and keep-mean: it restarts from
   mean 0 / std 1 at every call and returns one action, not a plan, so there is nothing to shift;
 - invalid (non-finite) predictions: not filtered; ours drops such sequences.
+- ``top_k = 1``: the refit's std of one sample is NaN (harmless with one iteration).
 
 None of these changes the cost of a replan by more than the sampling of a [200, 125] noise tensor; the
 timing compares the same model evaluations driven two ways.
