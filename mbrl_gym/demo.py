@@ -8,6 +8,7 @@ folder under ``out_dir`` and resumes there, so a second run only prints the tabl
 
 from __future__ import annotations
 
+import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -66,12 +67,7 @@ class DemoConfig(JsonConfig):
 def run_demo(config: DemoConfig, out_dir: str | Path = "runs/demo", progress: bool = True) -> dict[str, Any]:
     """Run (or resume) the demo into ``out_dir`` and return its summary; prints the table."""
     from mbrl_gym.data import CollectConfig, collect
-    from mbrl_gym.data.loader import load_episodes
-    from mbrl_gym.envs.task_spec import get_task_spec
-    from mbrl_gym.evaluation.open_loop import open_loop_predictions, plot_open_loop
     from mbrl_gym.evaluation.runner import EvaluationConfig, evaluate
-    from mbrl_gym.models.checkpoint import load_model
-    from mbrl_gym.models.data import Trajectories
     from mbrl_gym.models.fit import train_from_dataset
     from mbrl_gym.planning.config import planner_preset
 
@@ -116,20 +112,8 @@ def run_demo(config: DemoConfig, out_dir: str | Path = "runs/demo", progress: bo
     timings["train_s"] = time.perf_counter() - started
     best = next(h for h in fit.history if h["update"] == fit.best_update)
 
-    # The open-loop check on held-out episodes: what the model's trajectory MSE looks like.
-    episodes = load_episodes(str(out / "data"))
-    _, test = episodes.split()
-    model, _ = load_model(out / "model" / "model.pt")
-    prediction = open_loop_predictions(
-        model, Trajectories.from_episodes(test), horizon_s=min(1.0, 0.5 * (config.episode_s or 10.0))
-    )
-    layout = get_task_spec(config.task).layout.sizes()
-    plot_open_loop(
-        prediction,
-        out / "open_loop.png",
-        labels=_dim_labels(layout, model.obs_dim)[:4],
-        title=f"{config.task}: held-out episodes, recorded (black) vs model (blue)",
-    )
+    # train_from_dataset wrote the open-loop check on held-out episodes next to the model.
+    shutil.copyfile(out / "model" / "open_loop.png", out / "open_loop.png")
 
     results = {}
     for label, model_ref in (("learned", str(out / "model")), ("true", "true")):
@@ -185,11 +169,6 @@ def format_table(summary: dict[str, Any], config: DemoConfig) -> str:
         f"  learned / true            {summary['ratio_learned_to_true']:7.2f}",
     ]
     return "\n".join(rows)
-
-
-def _dim_labels(layout: dict[str, int], obs_dim: int) -> list[str]:
-    labels = [f"{key}[{i}]" if size > 1 else key for key, size in layout.items() for i in range(size)]
-    return labels if len(labels) == obs_dim else [f"obs[{d}]" for d in range(obs_dim)]
 
 
 def _plot_scores(summary: dict[str, Any], path: Path) -> None:

@@ -58,12 +58,32 @@ def train_from_dataset(
         "train_episodes": len(train),
         "test_episodes": len(test),
     }
-    return train_model(
-        Trajectories.from_episodes(train),
-        Trajectories.from_episodes(test),
-        model_config,
-        training,
-        out_dir,
-        meta,
-        progress,
+    test_trajectories = Trajectories.from_episodes(test)
+    result = train_model(
+        Trajectories.from_episodes(train), test_trajectories, model_config, training, out_dir, meta, progress
+    )
+    if out_dir is not None:
+        write_open_loop_plot(result.model, test_trajectories, Path(out_dir) / "open_loop.png", spec.layout.sizes())
+    return result
+
+
+def write_open_loop_plot(
+    model: Any, test: Trajectories, path: Path, layout: dict[str, int], horizon_s: float = 1.0
+) -> Path:
+    """The open-loop check of a trained model on held-out episodes: recorded vs predicted trajectories
+    of up to 4 observation dimensions from 3 start states (``horizon_s``, capped by the episodes)."""
+    from mbrl_gym.models.open_loop import open_loop_predictions, plot_open_loop
+
+    longest_s = max(len(a) for a in test.actions) * test.dt
+    horizon_s = min(horizon_s, longest_s - model.dt) if longest_s > model.dt else model.dt
+    prediction = open_loop_predictions(model, test, horizon_s=max(horizon_s, model.dt))
+    labels = [f"{key}[{i}]" if size > 1 else key for key, size in layout.items() for i in range(size)]
+    if len(labels) != model.obs_dim:
+        labels = [f"obs[{d}]" for d in range(model.obs_dim)]
+    return plot_open_loop(
+        prediction,
+        path,
+        dims=list(range(min(4, model.obs_dim))),
+        labels=labels[:4],
+        title="held-out episodes: recorded (black) vs model members (blue), mean dashed",
     )

@@ -38,6 +38,7 @@ def test_train_from_dataset_writes_a_loadable_model_with_its_task(dataset, tmp_p
     assert meta["train_episodes"] + meta["test_episodes"] == 6 and meta["snapshots"] == [0, 1]
     assert (model.obs_dim, model.action_dim, model.n_members) == (5, 1, 2)
     assert result.history[-1]["trajectory_steps"] == 10  # 0.5 s at 0.05 s
+    assert (tmp_path / "m" / "open_loop.png").read_bytes()[:4] == b"\x89PNG"  # the open-loop check
     only_first = train_from_dataset(
         dataset, snapshots=[0], model_overrides=SMALL_MODEL, training_overrides=SMALL_TRAINING, progress=False
     )

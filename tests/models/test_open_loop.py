@@ -2,9 +2,9 @@ import numpy as np
 import pytest
 import torch
 
-from mbrl_gym.evaluation.open_loop import open_loop_predictions, plot_open_loop
 from mbrl_gym.models import DynamicsEnsemble, ModelConfig
 from mbrl_gym.models.data import Trajectories
+from mbrl_gym.models.open_loop import open_loop_predictions, plot_open_loop
 
 
 def zero_model(members=2, dt=0.02):
