@@ -32,7 +32,24 @@ class EnsembleLinear(nn.Module):
         nn.init.uniform_(self.bias, -bound, bound)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return torch.baddbmm(self.bias, x, self.weight)
+        chunks = balanced_chunks(self.weight.shape[0], x.shape[1], x.device)
+        if chunks == 1:
+            return torch.baddbmm(self.bias, x, self.weight)
+        n_members, n_rows, _ = x.shape
+        weight = self.weight.repeat_interleave(chunks, 0)
+        out = torch.bmm(x.reshape(n_members * chunks, n_rows // chunks, -1), weight)
+        return out.view(n_members, n_rows, -1) + self.bias
+
+
+def balanced_chunks(n_members: int, n_rows: int, device: torch.device) -> int:
+    """Into how many chunks to cut each member's rows so a CPU ``bmm`` over ``members x chunks``
+    matrices shares out evenly over the threads (it parallelises over that axis: 5 members on 2
+    threads leave one thread idle a sixth of the time). 1 where it would not help."""
+    if device.type != "cpu" or n_members == 1:
+        return 1
+    threads = torch.get_num_threads()
+    chunks = threads // math.gcd(n_members, threads)
+    return chunks if chunks > 1 and n_rows % chunks == 0 and n_rows // chunks >= 32 else 1
 
 
 class Standardizer(nn.Module):
@@ -151,12 +168,13 @@ class DynamicsEnsemble(nn.Module):
         """Open-loop predictions ``[E, B, T, obs_dim]`` from ``obs0`` ``[E, B, obs_dim]`` (or
         ``[B, obs_dim]``, shared by all members) under ``actions`` ``[E, B, T, A]`` (or ``[B, T, A]``).
 
-        Without gradients, deterministic predictions take a fused path (:meth:`_fused_rollout`)
-        that gives the same numbers to float rounding in about half the time.
+        Without gradients, predictions take a fused path (:meth:`_fused_rollout`) that gives the
+        same means to float rounding in about half the time (sampled noise is drawn in another
+        order, so sampled rollouts differ from stepping with the same generator, not in law).
         """
         obs = obs0.expand(self.n_members, *obs0.shape[-2:]) if obs0.dim() == 2 else obs0
-        if not torch.is_grad_enabled() and not (sample and self.stochastic):
-            return self._fused_rollout(obs, actions)
+        if not torch.is_grad_enabled():
+            return self._fused_rollout(obs, actions, sample and self.stochastic, generator)
         if actions.dim() == 3:
             actions = actions.expand(self.n_members, *actions.shape)
         predictions = []
@@ -165,9 +183,11 @@ class DynamicsEnsemble(nn.Module):
             predictions.append(obs)
         return torch.stack(predictions, dim=2)
 
-    def _fused_rollout(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """The mean prediction of :meth:`rollout`, rearranged for speed on CPU (same numbers to
-        float rounding):
+    def _fused_rollout(
+        self, obs: torch.Tensor, actions: torch.Tensor, sample: bool = False, generator: torch.Generator | None = None
+    ) -> torch.Tensor:
+        """:meth:`rollout` without gradients, rearranged for speed on CPU (same numbers to float
+        rounding):
 
         - the standardisers and ``dt`` are folded into the first and last layers, and
           activations run in place;
@@ -179,18 +199,20 @@ class DynamicsEnsemble(nn.Module):
         """
         n_obs, first = self.obs_dim, self.hidden[0]
         n_members, n_seq, n_steps = obs.shape[0], obs.shape[1], actions.shape[-2]
-        threads = torch.get_num_threads() if obs.device.type == "cpu" else 1
-        chunks = threads // math.gcd(n_members, threads)
-        if chunks < 1 or n_seq % chunks:
-            chunks = 1
+        chunks = balanced_chunks(n_members, n_seq, obs.device)
         in_scale = 1 / torch.cat([self.obs_norm.std, self.action_norm.std])
         in_shift = torch.cat([self.obs_norm.mean, self.action_norm.mean]) * in_scale
         w_in = first.weight * in_scale[:, None]  # [E, O + A, H]
         b_in = first.bias - (in_shift @ first.weight)[:, None]  # [E, 1, H]
-        # The mean half of the head only: next = obs + dt * (out * std_f + mean_f), transposed.
-        head_w = (self.head.weight[..., :n_obs] * (self.dt * self.target_norm.std)).transpose(1, 2)
-        head_b = (self.head.bias[..., :n_obs] * self.target_norm.std + self.target_norm.mean) * self.dt
-        head_b = head_b.transpose(1, 2)
+        # next = obs + dt * (mean * std_f + mean_f) [+ dt * std_f * sigma * noise], transposed. A
+        # stochastic head's second half (raw sigma) is appended unscaled; only sampling reads it.
+        head_rows = 2 * n_obs if sample else n_obs
+        head_w = self.head.weight[..., :head_rows].clone()
+        head_b = self.head.bias[..., :head_rows].clone()
+        head_w[..., :n_obs] *= self.dt * self.target_norm.std
+        head_b[..., :n_obs] = (head_b[..., :n_obs] * self.target_norm.std + self.target_norm.mean) * self.dt
+        head_w, head_b = head_w.transpose(1, 2), head_b.transpose(1, 2)
+        noise_scale = (self.dt * self.target_norm.std)[:, None]  # [O, 1]
         layers = [(w_in, b_in), *((layer.weight, layer.bias) for layer in self.hidden[1:]), (head_w, head_b)]
         # Member e's weights serve its chunks e * s ... e * s + s - 1.
         layers = [(w.repeat_interleave(chunks, 0), b.repeat_interleave(chunks, 0)) for w, b in layers]
@@ -208,7 +230,15 @@ class DynamicsEnsemble(nn.Module):
             h = activation(torch.bmm(inputs.transpose(1, 2), w_in).add_(b_in))
             for weight, bias in hidden:
                 h = activation(torch.bmm(h, weight).add_(bias))
-            x_t = torch.bmm(head_w, h.transpose(1, 2), out=out[t]).add_(inputs[:, :n_obs]).add_(head_b)
+            if sample:
+                head = torch.bmm(head_w, h.transpose(1, 2)).add_(head_b)
+                sigma = bounded_std(head[:, n_obs:], self.config.sigma_min, self.config.sigma_max)
+                noise = torch.randn(sigma.shape, generator=generator, device=sigma.device, dtype=sigma.dtype)
+                x_t = torch.add(head[:, :n_obs], inputs[:, :n_obs], out=out[t]).add_(
+                    sigma.mul_(noise).mul_(noise_scale)
+                )
+            else:
+                x_t = torch.bmm(head_w, h.transpose(1, 2), out=out[t]).add_(inputs[:, :n_obs]).add_(head_b)
             inputs[:, :n_obs] = x_t
         # [T, E * s, O, B / s] -> [E, B, T, O]
         return (

@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from mbrl_gym.models import DynamicsEnsemble, EnsembleLinear, ModelConfig
-from mbrl_gym.models.ensemble import bounded_std
+from mbrl_gym.models.ensemble import balanced_chunks, bounded_std
 from mbrl_gym.models.losses import gaussian_nll, multi_step_loss
 
 from .linear_system import oscillator
@@ -23,6 +23,27 @@ def test_ensemble_linear_equals_a_loop_over_member_layers():
     expected = torch.stack([x[e] @ layer.weight[e] + layer.bias[e] for e in range(4)])
     torch.testing.assert_close(layer(x), expected)
     assert not torch.allclose(layer.weight[0], layer.weight[1])  # members start apart
+
+
+@pytest.mark.parametrize("threads, rows, chunked", [(2, 64, True), (2, 63, False), (3, 96, True), (4, 128, True), (4, 64, False)])
+def test_thread_balanced_chunks_give_the_same_values_and_gradients(threads, rows, chunked):
+    layer = EnsembleLinear(5, 3, 4)
+    x = torch.randn(5, rows, 3, requires_grad=True)
+    previous = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        assert (balanced_chunks(5, rows, x.device) > 1) == chunked
+        out = layer(x)
+        out.pow(2).sum().backward()
+    finally:
+        torch.set_num_threads(previous)
+    grads = x.grad, layer.weight.grad, layer.bias.grad
+    x.grad = layer.weight.grad = layer.bias.grad = None
+    expected = torch.stack([x[e] @ layer.weight[e] + layer.bias[e] for e in range(5)])
+    expected.pow(2).sum().backward()
+    torch.testing.assert_close(out, expected)
+    for got, want in zip(grads, (x.grad, layer.weight.grad, layer.bias.grad), strict=True):
+        torch.testing.assert_close(got, want)
 
 
 def test_integrator_step_is_obs_plus_dt_times_the_denormalised_rate():
@@ -99,7 +120,7 @@ def test_model_config_validation():
 @pytest.mark.parametrize(
     "kind, hidden, activation, n_seq, per_member_actions, threads",
     [
-        ("deterministic", (32, 32), "silu", 12, False, 2),
+        ("deterministic", (32, 32), "silu", 64, False, 2),  # 2 chunks per member
         ("deterministic", (16,), "relu", 7, True, 2),  # odd batch: no chunking
         ("deterministic", (8, 8, 8), "elu", 12, False, 1),
         ("stochastic", (16, 16), "relu", 10, False, 3),  # the mean of the Gaussian head
@@ -129,3 +150,21 @@ def test_fused_inference_rollout_equals_stepping_the_model(
         torch.set_num_threads(previous)
     assert fused.shape == (5, n_seq, 6, 4)
     torch.testing.assert_close(fused, expected, rtol=1e-4, atol=1e-5)
+
+
+def test_fused_sampled_rollout_draws_the_models_gaussian():
+    torch.manual_seed(0)
+    model = DynamicsEnsemble(ModelConfig(kind="stochastic", hidden_sizes=(16, 16), n_members=3, sigma_min=0.05), 4, 2)
+    obs = torch.randn(300, 4) * 3 + 1
+    model.fit_statistics(obs, torch.randn(300, 2) * 0.5, obs + 0.02 * torch.randn(300, 4))
+    n = 4000
+    obs0, actions = torch.randn(1, 4).expand(n, 4), torch.randn(1, 1, 2).expand(n, 1, 2)
+    with torch.inference_mode():
+        sampled = model.rollout(obs0, actions, sample=True, generator=torch.Generator().manual_seed(1))[:, :, 0]
+        again = model.rollout(obs0, actions, sample=True, generator=torch.Generator().manual_seed(1))[:, :, 0]
+        mean, std = model(obs0.expand(3, n, 4), actions[:, 0].expand(3, n, 2))
+    torch.testing.assert_close(sampled, again)  # seeded
+    scale = model.dt * model.target_norm.std
+    z = (sampled - obs0 - model.dt * model.target_norm.denormalize(mean)) / (scale * std)
+    assert z.mean().abs() < 0.05 and (z.std() - 1).abs() < 0.05  # standard normal per member and dimension
+    assert not torch.allclose(sampled[:, 0], sampled[:, 1])
