@@ -32,19 +32,16 @@ class EnsembleLinear(nn.Module):
         nn.init.uniform_(self.bias, -bound, bound)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        chunks = balanced_chunks(self.weight.shape[0], x.shape[1], x.device)
-        if chunks == 1:
-            return torch.baddbmm(self.bias, x, self.weight)
-        n_members, n_rows, _ = x.shape
-        weight = self.weight.repeat_interleave(chunks, 0)
-        out = torch.bmm(x.reshape(n_members * chunks, n_rows // chunks, -1), weight)
-        return out.view(n_members, n_rows, -1) + self.bias
+        # Training keeps one bmm over the members: cutting rows into thread-balanced chunks (as the
+        # inference rollout does) costs more in weight copies and their backward than it saves here.
+        return torch.baddbmm(self.bias, x, self.weight)
 
 
 def balanced_chunks(n_members: int, n_rows: int, device: torch.device) -> int:
     """Into how many chunks to cut each member's rows so a CPU ``bmm`` over ``members x chunks``
     matrices shares out evenly over the threads (it parallelises over that axis: 5 members on 2
-    threads leave one thread idle a sixth of the time). 1 where it would not help."""
+    threads leave one thread idle a sixth of the time). 1 where it would not help. Used by the
+    inference rollout, where the weights are rearranged once per rollout, not once per step."""
     if device.type != "cpu" or n_members == 1:
         return 1
     threads = torch.get_num_threads()

@@ -25,25 +25,17 @@ def test_ensemble_linear_equals_a_loop_over_member_layers():
     assert not torch.allclose(layer.weight[0], layer.weight[1])  # members start apart
 
 
-@pytest.mark.parametrize("threads, rows, chunked", [(2, 64, True), (2, 63, False), (3, 96, True), (4, 128, True), (4, 64, False)])
-def test_thread_balanced_chunks_give_the_same_values_and_gradients(threads, rows, chunked):
-    layer = EnsembleLinear(5, 3, 4)
-    x = torch.randn(5, rows, 3, requires_grad=True)
+@pytest.mark.parametrize(
+    "threads, rows, chunks", [(2, 64, 2), (2, 63, 1), (3, 96, 3), (4, 128, 4), (4, 64, 1), (5, 64, 1)]
+)
+def test_balanced_chunks(threads, rows, chunks):
     previous = torch.get_num_threads()
     torch.set_num_threads(threads)
     try:
-        assert (balanced_chunks(5, rows, x.device) > 1) == chunked
-        out = layer(x)
-        out.pow(2).sum().backward()
+        assert balanced_chunks(5, rows, torch.device("cpu")) == chunks
+        assert balanced_chunks(1, rows, torch.device("cpu")) == 1
     finally:
         torch.set_num_threads(previous)
-    grads = x.grad, layer.weight.grad, layer.bias.grad
-    x.grad = layer.weight.grad = layer.bias.grad = None
-    expected = torch.stack([x[e] @ layer.weight[e] + layer.bias[e] for e in range(5)])
-    expected.pow(2).sum().backward()
-    torch.testing.assert_close(out, expected)
-    for got, want in zip(grads, (x.grad, layer.weight.grad, layer.bias.grad), strict=True):
-        torch.testing.assert_close(got, want)
 
 
 def test_integrator_step_is_obs_plus_dt_times_the_denormalised_rate():
