@@ -15,7 +15,8 @@ def test_quick_demo_runs_the_whole_pipeline_and_resumes(tmp_path, capsys):
     assert len(summary["dataset_snapshot_scores"]) == 2
     table = capsys.readouterr().out
     assert "CEM-MPC, learned model" in table and f"{true['task_score']['mean']:7.1f}" in table
-    # A second run finds every stage done: same numbers, no retraining.
+    # A second run finds every stage done: same numbers, nothing retrained or replanned.
+    stamps = {p: p.stat().st_mtime_ns for p in [out / "model" / "model.pt", out / "evaluate-true" / "episodes.jsonl"]}
     again = run_demo(DemoConfig.quick(), out, progress=False)
     assert again["learned"] == summary["learned"] and again["true"] == summary["true"]
-    assert again["timings_s"]["train_s"] < summary["timings_s"]["train_s"]
+    assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
