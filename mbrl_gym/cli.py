@@ -64,10 +64,10 @@ def _model_label(model: str) -> str:
     """``true``, or the run folder's name of a learned model (``runs/models/det-H20/model.pt`` -> ``det-H20``)."""
     if model == "true":
         return model
-    from pathlib import Path
+    from mbrl_gym.models.checkpoint import checkpoint_path
 
-    path = Path(model)
-    return (path.parent if path.suffix == ".pt" else path).name or "model"
+    path = checkpoint_path(model)
+    return (path.parent.name if path.name == "model.pt" else path.stem) or "model"
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:

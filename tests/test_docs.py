@@ -72,7 +72,9 @@ def test_every_page_is_in_the_nav():
 # -- Python blocks --------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("page", [p for p in PAGES if code_blocks(p, "python")], ids=_page_id)
+@pytest.mark.parametrize(
+    "page", [p for p in PAGES if any(not skipped for *_, skipped in code_blocks(p, "python"))], ids=_page_id
+)
 def test_python_blocks_run(page, tmp_path, monkeypatch):
     """Each page's blocks run in order in one namespace, in a fresh working directory (so ``runs/...``
     paths in the examples land in a temporary folder)."""
@@ -88,8 +90,7 @@ def test_python_blocks_run(page, tmp_path, monkeypatch):
         except Exception as error:
             raise AssertionError(f"the python block at {_page_id(page)}:{line} failed: {error!r}") from error
         ran += 1
-    if not ran:
-        pytest.skip("every python block of this page is marked skip-test")
+    assert ran > 0
 
 
 def test_skip_markers_are_rare():

@@ -160,8 +160,9 @@ def _model_record(model: str) -> dict[str, Any]:
     so resuming with a retrained model at the same path is refused."""
     import hashlib
 
-    path = Path(model)
-    path = path / "model.pt" if path.is_dir() else path
+    from mbrl_gym.models.checkpoint import checkpoint_path
+
+    path = checkpoint_path(model)
     if not path.is_file():
         raise FileNotFoundError(f"model {model!r}: no such checkpoint (give 'true' or a model.pt / its run folder)")
     digest = hashlib.sha256(path.read_bytes()).hexdigest()[:16]

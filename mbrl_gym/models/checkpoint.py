@@ -38,11 +38,16 @@ def save_model(model: DynamicsEnsemble, path: str | Path, meta: dict[str, Any]) 
     atomic_write_json(path.with_suffix(".json"), readable)
 
 
-def load_model(path: str | Path, device: str | torch.device = "cpu") -> tuple[DynamicsEnsemble, dict[str, Any]]:
-    """The ensemble saved at ``path`` and its metadata; corrupt or foreign files raise ``ValueError``."""
+def checkpoint_path(path: str | Path) -> Path:
+    """The checkpoint file a user means by ``path``: ``model.pt`` itself or the run folder holding it."""
     path = Path(path)
-    if path.is_dir():
-        path = path / "model.pt"
+    return path / "model.pt" if path.is_dir() else path
+
+
+def load_model(path: str | Path, device: str | torch.device = "cpu") -> tuple[DynamicsEnsemble, dict[str, Any]]:
+    """The ensemble saved at ``path`` (``model.pt`` or its run folder) and its metadata; corrupt or
+    foreign files raise ``ValueError``."""
+    path = checkpoint_path(path)
     if not path.exists():
         raise FileNotFoundError(f"no model at {path}")
     try:

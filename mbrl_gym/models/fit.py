@@ -74,9 +74,9 @@ def write_open_loop_plot(
     of up to 4 observation dimensions from 3 start states (``horizon_s``, capped by the episodes)."""
     from mbrl_gym.models.open_loop import open_loop_predictions, plot_open_loop
 
+    # Short held-out episodes (quick runs) cap the prediction, one model step below their length.
     longest_s = max(len(a) for a in test.actions) * test.dt
-    horizon_s = min(horizon_s, longest_s - model.dt) if longest_s > model.dt else model.dt
-    prediction = open_loop_predictions(model, test, horizon_s=max(horizon_s, model.dt))
+    prediction = open_loop_predictions(model, test, horizon_s=max(model.dt, min(horizon_s, longest_s - model.dt)))
     labels = [f"{key}[{i}]" if size > 1 else key for key, size in layout.items() for i in range(size)]
     if len(labels) != model.obs_dim:
         labels = [f"obs[{d}]" for d in range(model.obs_dim)]
