@@ -1,15 +1,30 @@
-"""Pick a MuJoCo OpenGL backend before dm_control is imported.
+"""Pick a MuJoCo OpenGL backend before dm_control is imported, and keep physics working without one.
 
 dm_control chooses its backend once, at import. Left alone on a headless machine it tries GLFW
 (a warning) and EGL (a segfault without a GPU). With no display and no choice made by the user,
 we pick OSMesa where its library is installed and otherwise disable rendering, so physics always
 works and ``render()`` fails with a message that says what to install.
+
+Some tasks touch the renderer outside ``render()``: quadruped ``escape`` reads ``physics.contexts``
+in ``initialize_episode`` to upload its new terrain to a rendering context if one can exist. With
+rendering disabled (by us or by the user's ``MUJOCO_GL``), or a backend whose library is missing,
+that read raises and the task cannot even reset. :func:`allow_headless` makes a physics report "no
+contexts" instead, and remembers why, so :func:`render_unavailable_error` can say it at ``render()``.
 """
 
 from __future__ import annotations
 
 import ctypes.util
 import os
+from typing import Any
+
+INSTALL_HINT = (
+    "offscreen rendering needs an OpenGL backend: on a headless machine install OSMesa "
+    "(Debian: apt-get install libosmesa6) and set MUJOCO_GL=osmesa before importing mbrl_gym"
+)
+
+# dm_control's spellings of "no renderer" (dm_control._render.constants.NO_RENDERER).
+_DISABLED = ("off", "disable", "disabled", "false", "0")
 
 
 def choose_gl_backend() -> str | None:
@@ -20,3 +35,55 @@ def choose_gl_backend() -> str | None:
     if backend == "osmesa":
         os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
     return backend
+
+
+def rendering_disabled() -> bool:
+    """True when dm_control has no rendering backend (``MUJOCO_GL`` disables it, or none imported)."""
+    from dm_control import _render
+
+    return _render.BACKEND is None or str(_render.BACKEND).lower() in _DISABLED
+
+
+def allow_headless(physics: Any) -> Any:
+    """Let ``physics`` (a dm_control ``Physics``) work without rendering contexts; returns it.
+
+    Where no context can be made, ``physics.contexts`` is None instead of an error (tasks that
+    upload to a renderer "if there is one" then skip it) and ``physics.render`` raises the install
+    hint. Where a backend works nothing changes.
+    """
+    make_contexts = physics._make_rendering_contexts
+
+    def make_contexts_or_none() -> None:
+        if getattr(physics, "_render_error", None) is not None:
+            return  # tried and failed before: retrying would leak a half-made context each time
+        if rendering_disabled():
+            physics._render_error = RuntimeError(f"rendering is disabled (MUJOCO_GL={os.environ.get('MUJOCO_GL')})")
+            return
+        try:
+            make_contexts()
+        except Exception as error:  # a backend named but not usable (library missing, no display, ...)
+            physics._render_error = error
+
+    render = physics.render
+
+    def render_or_explain(*args: Any, **kwargs: Any) -> Any:
+        physics.contexts  # noqa: B018  (makes the contexts, or records why it cannot)
+        error = render_unavailable_error(physics)
+        if error is not None:
+            raise error
+        return render(*args, **kwargs)
+
+    physics._render_error = None
+    physics._make_rendering_contexts = make_contexts_or_none
+    physics.render = render_or_explain
+    return physics
+
+
+def render_unavailable_error(physics: Any) -> RuntimeError | None:
+    """The error to raise from ``render()`` where ``physics`` could not make a rendering context, else None."""
+    cause = getattr(physics, "_render_error", None)
+    if cause is None:
+        return None
+    error = RuntimeError(f"{INSTALL_HINT} ({type(cause).__name__}: {cause})")
+    error.__cause__ = cause
+    return error

@@ -9,6 +9,7 @@ import mujoco
 import numpy as np
 from shimmy.dm_control_compatibility import DmControlCompatibilityV0
 
+from mbrl_gym._gl import INSTALL_HINT, render_unavailable_error
 from mbrl_gym.envs.layout import ObservationLayout
 from mbrl_gym.envs.task_spec import TaskSpec, check_control_dt, get_task_spec, load_dm_env, parse_task_name
 
@@ -140,12 +141,12 @@ class DMCEnv(gym.Env[np.ndarray, np.ndarray]):
             return None
         try:
             return self._shimmy.render()
-        except Exception as error:  # dm_control raises RuntimeError or ImportError without OpenGL
-            raise RuntimeError(
-                "offscreen rendering needs an OpenGL backend: on a headless machine install OSMesa "
-                "(Debian: apt-get install libosmesa6) and set MUJOCO_GL=osmesa before importing mbrl_gym "
-                f"({type(error).__name__}: {error})"
-            ) from error
+        except RuntimeError as error:
+            if render_unavailable_error(self.physics) is not None:
+                raise  # already the install hint, from the headless physics
+            raise RuntimeError(f"{INSTALL_HINT} ({type(error).__name__}: {error})") from error
+        except ImportError as error:  # a backend's Python bindings missing
+            raise RuntimeError(f"{INSTALL_HINT} ({type(error).__name__}: {error})") from error
 
     def close(self):
         if getattr(self, "_shimmy", None) is not None:

@@ -11,6 +11,7 @@ import numpy as np
 from dm_control import suite
 from dm_control.rl import control
 
+from mbrl_gym._gl import allow_headless
 from mbrl_gym.envs.layout import ObservationLayout
 from mbrl_gym.envs.rewards import RewardContext, TaskReward, reward_factory
 
@@ -52,6 +53,7 @@ def load_dm_env(
     (:class:`~mbrl_gym.envs.dmc_env.DMCEnv` counts steps itself, avoiding float step limits).
     """
     base = suite.load(domain, task, task_kwargs={"random": seed})
+    allow_headless(base.physics)
     physics_dt = float(base.physics.timestep())
     default_dt = float(base.control_timestep())
     time_limit_s = float(base._step_limit) * default_dt
