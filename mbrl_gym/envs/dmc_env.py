@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any, Literal
 
 import gymnasium as gym
@@ -38,7 +39,9 @@ class DMCEnv(gym.Env[np.ndarray, np.ndarray]):
         render_mode: None or ``"rgb_array"`` (offscreen; needs an OpenGL backend, e.g. OSMesa).
         render_width, render_height: frame size in pixels.
         camera_id: MuJoCo camera to render from.
-        time_limit_s: episode length in seconds; default dm_control's (shorter ones suit smoke runs).
+        time_limit_s: episode length in seconds; default dm_control's (shorter ones suit smoke runs),
+            ``math.inf`` for none. At least one control step; episodes last a whole number of control
+            steps, the nearest to the limit (0.014 s at a 0.01 s step: 1 step).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 100}
@@ -78,8 +81,7 @@ class DMCEnv(gym.Env[np.ndarray, np.ndarray]):
         )
         self._dm_env = dm_env
         self.control_dt = self.n_substeps * physics_dt
-        if time_limit_s is not None and not time_limit_s > 0:
-            raise ValueError(f"time_limit_s must be a positive number of seconds, got {time_limit_s!r}")
+        _check_time_limit(time_limit_s, self.control_dt)
         self.time_limit_s = self.spec_task.time_limit_s if time_limit_s is None else float(time_limit_s)
         self.max_episode_steps = self.spec_task.episode_steps(self.control_dt, self.time_limit_s)
         self.metadata = {**self.metadata, "render_fps": max(1, round(1.0 / self.control_dt))}
@@ -224,23 +226,36 @@ class DMCEnv(gym.Env[np.ndarray, np.ndarray]):
     # -- helpers ------------------------------------------------------------------------------------
 
     def _check_action(self, action: Any) -> np.ndarray:
+        expected = f"{self.spec_task.name} takes actions of shape {self.action_space.shape}"
+        if action is None:
+            raise ValueError(f"step() got None as the action; {expected}")
         try:
             array = np.asarray(action, dtype=np.float64)
         except (TypeError, ValueError) as error:
-            raise ValueError(f"action must be a numeric array of shape {self.action_space.shape}: {error}") from None
+            raise ValueError(f"{expected}, got {action!r} ({type(action).__name__}): {error}") from None
         if array.shape != self.action_space.shape:
             if array.size == self.action_space.shape[0] and array.ndim <= 1:
                 array = array.reshape(self.action_space.shape)
             else:
-                raise ValueError(
-                    f"{self.spec_task.name} takes actions of shape {self.action_space.shape}, got {array.shape}"
-                )
+                raise ValueError(f"{expected}, got shape {array.shape}")
         if not np.all(np.isfinite(array)):
-            raise ValueError(f"action contains NaN or inf: {array}")
+            raise ValueError(f"action contains NaN or inf: {action!r}")
         return array
 
     def __repr__(self) -> str:
         return f"DMCEnv({self.spec_task.name}, control_dt={self.control_dt:g} s, reward={self.reward_kind})"
+
+
+def _check_time_limit(time_limit_s: Any, control_dt: float) -> None:
+    if time_limit_s is None:
+        return
+    if isinstance(time_limit_s, bool) or not isinstance(time_limit_s, (int, float)) or math.isnan(time_limit_s):
+        raise ValueError(f"time_limit_s must be a number of seconds (or None for dm_control's), got {time_limit_s!r}")
+    if time_limit_s < control_dt * (1 - 1e-9):
+        raise ValueError(
+            f"time_limit_s={time_limit_s} s is shorter than one control step ({control_dt:g} s); "
+            f"give at least {control_dt:g} s"
+        )
 
 
 def make_dmc_env(name: str, **kwargs: Any) -> DMCEnv:

@@ -124,8 +124,30 @@ def test_bad_actions_raise_clear_errors():
         env.step(np.zeros(3, np.float32))
     with pytest.raises(ValueError, match="NaN"):
         env.step(np.array([np.nan], np.float32))
-    with pytest.raises(ValueError, match="numeric"):
+    with pytest.raises(ValueError, match=r"takes actions of shape \(1,\), got \['left'\]"):
         env.step(["left"])
+    with pytest.raises(ValueError, match=r"got None as the action; cartpole-swingup takes actions of shape \(1,\)"):
+        env.step(None)
+
+
+def test_time_limit_shorter_than_a_control_step_is_refused_and_others_round_to_the_nearest_step():
+    for too_short in (0.001, 0.0099, 0.0, -1.0):
+        with pytest.raises(ValueError, match=r"shorter than one control step \(0.01 s\)"):
+            make_dmc_env("cartpole-swingup", time_limit_s=too_short)
+    for bad in (float("nan"), "1", True):
+        with pytest.raises(ValueError, match="time_limit_s must be a number of seconds"):
+            make_dmc_env("cartpole-swingup", time_limit_s=bad)
+    # Episodes last whole control steps, the nearest number to the limit.
+    for limit, steps in ((0.01, 1), (0.014, 1), (0.016, 2), (0.5, 50)):
+        env = make_dmc_env("cartpole-swingup", time_limit_s=limit)
+        env.reset(seed=0)
+        n = 0
+        truncated = False
+        while not truncated:
+            *_, truncated, _ = env.step(np.zeros(1, np.float32))
+            n += 1
+        assert n == steps == env.max_episode_steps
+    assert make_dmc_env("cartpole-swingup", time_limit_s=float("inf")).max_episode_steps is None
 
 
 def test_step_before_reset_and_after_episode_end_raises():
