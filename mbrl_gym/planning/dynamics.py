@@ -44,10 +44,14 @@ class Dynamics(abc.ABC):
         action_substeps: environment control steps per dynamics step whose actions the dynamics
             take as one (their mean); the planner averages its plan over them. 1 for the simulator,
             which holds each action for its whole step.
+        bound_to_env: True where rollouts start from one environment's live simulator (which then
+            needs dynamics of its own per environment); False where they start from the given
+            observation, so one instance serves any number of environments (a learned model).
     """
 
     dt: float
     action_substeps: int = 1
+    bound_to_env: bool = False
     obs_dim: int
     action_dim: int
     n_members: int = 1

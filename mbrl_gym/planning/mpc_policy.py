@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 import warnings
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -53,7 +54,12 @@ class _EnvPlan:
     n_valid: int = 0
     steps_since_replan: int = 0
     last_action: np.ndarray | None = None
-    history: list[StepDiagnostics] = field(default_factory=list)
+    history: deque[StepDiagnostics] = field(default_factory=lambda: deque(maxlen=HISTORY_LIMIT))
+
+
+# Diagnostics kept per environment: the current episode, at most this many steps (the longest suite
+# episode at a 0.01 s step is 2500), so a loop that never passes episode_start stays bounded in memory.
+HISTORY_LIMIT = 10_000
 
 
 class MPCPolicy:
@@ -62,7 +68,12 @@ class MPCPolicy:
     ``predict`` takes one observation ``[obs_dim]`` or a batch ``[n_envs, obs_dim]`` (as SB3's
     ``evaluate_policy`` passes from a ``DummyVecEnv``) and keeps one warm-started plan per
     environment, reset where ``episode_start`` is true. It replans every ``replan_interval_s``
-    and executes the current plan (interpolated at the control step) in between.
+    and executes the current plan (interpolated at the control step) in between. A policy over
+    the simulator is bound to its environments and takes exactly one observation per environment;
+    one over a learned model takes any batch size (a plan per row, created on first use).
+
+    Per-step diagnostics (:meth:`diagnostics`) cover the current episode, capped at the last
+    ``HISTORY_LIMIT`` steps, so a loop that never signals an episode start does not grow them.
 
     Args:
         dynamics: one dynamics for all environments (a learned model), or one per environment
@@ -132,8 +143,13 @@ class MPCPolicy:
         batched = obs.ndim == 2
         obs = obs if batched else obs[None]
         n_envs = len(obs)
-        if len(self.dynamics) > 1 and n_envs != len(self.dynamics):
-            raise ValueError(f"got {n_envs} observations for a policy bound to {len(self.dynamics)} environments")
+        bound = len(self.dynamics) > 1 or self.dynamics[0].bound_to_env
+        if bound and n_envs != len(self.dynamics):
+            raise ValueError(
+                f"got {n_envs} observations for a policy bound to {len(self.dynamics)} "
+                f"environment{'s' if len(self.dynamics) > 1 else ''} (one simulator each): pass one observation "
+                "per bound environment"
+            )
         while len(self._plans) < n_envs:  # a shared (learned) model serves any number of environments
             self._plans.append(_EnvPlan())
             self.planners.append(
@@ -160,9 +176,9 @@ class MPCPolicy:
     # -- diagnostics -----------------------------------------------------------------------------------
 
     def diagnostics(self, env_index: int = 0) -> list[StepDiagnostics]:
-        """Per-step diagnostics of an environment's current episode (observed rewards filled in
-        one step late)."""
-        return self._plans[env_index].history
+        """Per-step diagnostics of an environment's current episode, at most its last
+        ``HISTORY_LIMIT`` steps (observed rewards are filled in one step late)."""
+        return list(self._plans[env_index].history)
 
     # -- SB3 callbacks that expect an algorithm ---------------------------------------------------
 
@@ -341,5 +357,6 @@ def learned_model_policy(
         if (task or dynamics.task) is None:
             raise ValueError("give the planner config or the task whose Table 1 preset to use")
         config = planner_preset(task or dynamics.task)
-    control_dt = control_dt or config.replan_interval_s or dynamics.dt / dynamics.action_substeps
+    if control_dt is None:  # only None: a 0 passed in must be refused, not replaced by the default
+        control_dt = config.replan_interval_s or dynamics.dt / dynamics.action_substeps
     return MPCPolicy(dynamics, config, control_dt, terminal_value, seed, tensorboard_log)

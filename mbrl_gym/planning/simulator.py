@@ -43,6 +43,8 @@ class SimulatorDynamics(Dynamics):
         n_threads: threads of the MuJoCo pool.
     """
 
+    bound_to_env = True
+
     def __init__(self, env: gym.Env, dt: float | None = None, n_threads: int = 2):
         base = env.unwrapped
         if not isinstance(base, DMCEnv):

@@ -151,3 +151,29 @@ def test_tensorboard_diagnostics_are_written(tmp_path):
     policy.close()
     assert any(p.name.startswith("events.out.tfevents") for p in tmp_path.iterdir())
     assert torch.is_tensor(policy.planners[0].initial_points())
+
+
+def test_a_policy_bound_to_one_simulator_refuses_a_batch_of_observations():
+    env = make_env(0.5)
+    obs, _ = env.reset(seed=0)
+    policy = true_model_policy(env, SMALL, seed=0)
+    with pytest.raises(ValueError, match=r"got 3 observations for a policy bound to 1 environment \(one simulator"):
+        policy.predict(np.stack([obs] * 3))
+    assert len(policy.planners) == 1  # nothing was attached to the one simulator
+    action, _ = policy.predict(obs[None])  # a batch of one is that environment's observation
+    assert action.shape == (1, 1)
+
+
+def test_diagnostics_stay_bounded_in_a_loop_that_never_starts_an_episode(monkeypatch):
+    from mbrl_gym.planning import mpc_policy
+
+    monkeypatch.setattr(mpc_policy, "HISTORY_LIMIT", 25)
+    cfg = planner_preset("cartpole-swingup", horizon_s=0.2, point_dt=0.1, n_particles=4, replan_interval_s=None)
+    policy = MPCPolicy(PointDynamics(dt=0.05), cfg, control_dt=0.05, seed=0)
+    obs = np.zeros(1, np.float32)
+    for step in range(100):
+        policy.predict(obs)
+        assert len(policy.diagnostics()) == min(step + 1, 25)
+    # The kept steps are the latest: every one still got its observed reward but the newest.
+    history = policy.diagnostics()
+    assert [d.observed_reward is None for d in history] == [False] * 24 + [True]
