@@ -19,6 +19,7 @@ import numpy as np
 from mbrl_gym.common.config import JsonConfig
 from mbrl_gym.common.io import atomic_write_json
 from mbrl_gym.common.plotting import pyplot, save_figure
+from mbrl_gym.envs.task_spec import parse_task_name
 
 
 @dataclass(frozen=True)
@@ -48,6 +49,20 @@ class DemoConfig(JsonConfig):
     eval_episodes: int = 1
     episode_s: float | None = None
     seed: int = 0
+
+    def _validate(self) -> None:
+        parse_task_name(self.task)  # ValueError naming an unknown task
+        for name in ("sac_timesteps", "n_snapshots", "episodes_per_snapshot", "model_updates", "n_members"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"DemoConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if self.eval_episodes < 1:
+            raise ValueError(f"DemoConfig.eval_episodes must be >= 1, got {self.eval_episodes}")
+        if self.multi_step_horizon is not None and self.multi_step_horizon < 1:
+            raise ValueError(f"DemoConfig.multi_step_horizon must be >= 1 or None, got {self.multi_step_horizon}")
+        if self.episode_s is not None and not self.episode_s > 0:
+            raise ValueError(f"DemoConfig.episode_s must be a positive number of seconds or None, got {self.episode_s}")
+        if self.seed < 0:
+            raise ValueError(f"DemoConfig.seed must be >= 0, got {self.seed}")
 
     @classmethod
     def quick(cls, **overrides: Any) -> DemoConfig:

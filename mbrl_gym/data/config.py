@@ -65,17 +65,30 @@ class CollectConfig(JsonConfig):
     log_transitions: bool = False
     device: str = "cpu"
 
-    def __post_init__(self) -> None:
+    def _validate(self) -> None:
         domain, task = parse_task_name(self.task)  # ValueError naming an unknown task
         object.__setattr__(self, "task", f"{domain}-{task}")
         object.__setattr__(self, "algo", self.algo.lower())
         algorithm_class(self.algo)  # ValueError naming an unknown algorithm
-        if self.snapshot_steps is not None:
-            object.__setattr__(self, "snapshot_steps", tuple(int(s) for s in self.snapshot_steps))
         for name in ("total_timesteps", "n_snapshots", "episodes_per_snapshot", "n_envs", "return_window"):
             value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+            if value < 1:
+                raise ValueError(f"CollectConfig.{name} must be a positive integer, got {value!r}")
+        if self.episodes_per_snapshot < 2:
+            raise ValueError(
+                f"CollectConfig.episodes_per_snapshot must be >= 2, got {self.episodes_per_snapshot}: the dataset's "
+                "train/test split holds out episodes within each snapshot, so models need 2 or more to train"
+            )
+        if self.first_snapshot is not None and self.first_snapshot < 1:
+            raise ValueError(
+                f"CollectConfig.first_snapshot must be a positive timestep or None, got {self.first_snapshot}"
+            )
+        if self.seed < 0:
+            raise ValueError(f"CollectConfig.seed must be >= 0, got {self.seed}")
+        for name in ("control_dt", "time_limit_s"):
+            value = getattr(self, name)
+            if value is not None and not value > 0:
+                raise ValueError(f"CollectConfig.{name} must be a positive number of seconds or None, got {value!r}")
         if self.snapshot_steps is not None:
             if len(self.snapshot_steps) != self.n_snapshots:
                 raise ValueError(
@@ -86,13 +99,13 @@ class CollectConfig(JsonConfig):
                     f"the last snapshot ({self.snapshot_steps[-1]}) must be at total_timesteps ({self.total_timesteps})"
                 )
         if not 0.0 < self.test_fraction < 1.0:
-            raise ValueError(f"test_fraction must be in (0, 1), got {self.test_fraction}")
+            raise ValueError(f"CollectConfig.test_fraction must be in (0, 1), got {self.test_fraction}")
         if self.reward not in (None, "dense", "task"):
-            raise ValueError(f"reward must be 'dense', 'task' or None, got {self.reward!r}")
+            raise ValueError(f"CollectConfig.reward must be 'dense', 'task' or None, got {self.reward!r}")
         if self.reward == "dense" and not get_task_spec(self.task).has_batched_reward:
             raise ValueError(f"{self.task} has no dense (batched) reward; use reward='task'")
         if self.action_noise_sigma < 0:
-            raise ValueError(f"action_noise_sigma must be >= 0, got {self.action_noise_sigma}")
+            raise ValueError(f"CollectConfig.action_noise_sigma must be >= 0, got {self.action_noise_sigma}")
         if self.dataset_id is not None and not _is_versioned(self.dataset_id):
             raise ValueError(
                 f"dataset_id must end in -v<N> (Minari's rule), e.g. 'mbrl_gym/x-v0'; got {self.dataset_id!r}"

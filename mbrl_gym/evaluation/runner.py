@@ -48,6 +48,21 @@ class EvaluationConfig(JsonConfig):
     n_threads: int = 2
     device: str = "cpu"
 
+    def _validate(self) -> None:
+        parse_task_name(self.task)  # ValueError naming an unknown task; kept as given, as saved folders record it
+        if not self.model:
+            raise ValueError("EvaluationConfig.model must be 'true' or the path of a trained model, got ''")
+        if self.episodes < 1:
+            raise ValueError(f"EvaluationConfig.episodes must be >= 1, got {self.episodes}")
+        if self.seed < 0:
+            raise ValueError(f"EvaluationConfig.seed must be >= 0, got {self.seed}")
+        for name in ("control_dt", "time_limit_s"):
+            value = getattr(self, name)
+            if value is not None and not value > 0:
+                raise ValueError(f"EvaluationConfig.{name} must be a positive number of seconds or None, got {value!r}")
+        if self.n_threads is not None and self.n_threads < 1:
+            raise ValueError(f"EvaluationConfig.n_threads must be >= 1, got {self.n_threads}")
+
 
 def _versions() -> dict[str, str]:
     import dm_control

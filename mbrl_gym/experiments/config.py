@@ -86,8 +86,8 @@ class Variant(JsonConfig):
     series: str | None = None
     x: float | None = None
 
-    def __post_init__(self) -> None:
-        if not isinstance(self.label, str) or not self.label.strip():
+    def _validate(self) -> None:
+        if not self.label.strip():
             raise ValueError(f"a variant needs a non-empty label, got {self.label!r}")
         owner = f"variant {self.label!r}"
         for name in ("model_overrides", "training_overrides", "planner_overrides", "evaluation_overrides"):
@@ -106,16 +106,19 @@ class Variant(JsonConfig):
         unknown = sorted(set(self.evaluation_overrides) - set(EVALUATION_FIELDS))
         if unknown:
             raise ValueError(f"{owner}: evaluation_overrides has no field(s) {unknown}; fields are {EVALUATION_FIELDS}")
+        if self.evaluation_overrides:
+            # Imported here: the evaluation module loads torch and the planner, which most variants never need.
+            from mbrl_gym.evaluation.runner import EvaluationConfig
+
+            base = EvaluationConfig(task="cartpole-swingup")  # any task: the fields a variant sets do not depend on it
+            _check_overrides(owner, "evaluation_overrides", self.evaluation_overrides, EvaluationConfig, base)
         if self.snapshots is not None:
-            object.__setattr__(self, "snapshots", tuple(int(s) for s in self.snapshots))
             if not self.snapshots or min(self.snapshots) < 0:
                 raise ValueError(f"{owner}: snapshots must be non-negative snapshot indices, got {self.snapshots}")
         if self.train_task is not None:
             object.__setattr__(self, "train_task", _canonical_task(self.train_task))
         if self.tasks is not None:
             object.__setattr__(self, "tasks", tuple(_canonical_task(t) for t in self.tasks))
-        if self.x is not None:
-            object.__setattr__(self, "x", float(self.x))
 
     @property
     def learned(self) -> bool:
@@ -177,10 +180,10 @@ class ExperimentConfig(JsonConfig):
     x_log: bool = False
     quick: bool = False
 
-    def __post_init__(self) -> None:
+    def _validate(self) -> None:
         owner = f"experiment {self.name!r}"
-        variants = tuple(Variant.from_dict(v) if isinstance(v, dict) else v for v in self.variants)
-        if not variants or not all(isinstance(v, Variant) for v in variants):
+        variants = self.variants  # Variant instances: the base class built any given as dicts
+        if not variants:
             raise ValueError(f"{owner}: variants must be a non-empty list of Variant (or dicts of its fields)")
         labels = [v.label for v in variants]
         duplicates = sorted({label for label in labels if labels.count(label) > 1})
@@ -189,20 +192,16 @@ class ExperimentConfig(JsonConfig):
         slugs = [v.slug() for v in variants]
         if len(set(slugs)) != len(slugs):
             raise ValueError(f"{owner}: variant labels collide as file names: {slugs}")
-        object.__setattr__(self, "variants", variants)
-        if isinstance(self.tasks, str):
-            raise ValueError(f"{owner}: tasks must be a list of task names, got the string {self.tasks!r}")
         tasks = tuple(_canonical_task(t) for t in self.tasks)
         if not tasks:
             raise ValueError(f"{owner}: needs at least one task")
         object.__setattr__(self, "tasks", tasks)
-        seeds = tuple(self.seeds)
-        if not seeds or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds):
+        seeds = self.seeds
+        if not seeds or min(seeds) < 0:
             raise ValueError(f"{owner}: seeds must be a non-empty list of non-negative integers, got {self.seeds!r}")
         if len(set(seeds)) != len(seeds):
             raise ValueError(f"{owner}: seeds repeat: {seeds}")
-        object.__setattr__(self, "seeds", seeds)
-        if not isinstance(self.episodes, int) or self.episodes < 1:
+        if self.episodes < 1:
             raise ValueError(f"{owner}: episodes must be a positive integer, got {self.episodes!r}")
         if self.time_limit_s is not None and not self.time_limit_s > 0:
             raise ValueError(f"{owner}: time_limit_s must be a positive number of seconds, got {self.time_limit_s!r}")
@@ -221,15 +220,6 @@ class ExperimentConfig(JsonConfig):
         used = [v.label for v in variants if v.tasks is None or set(v.tasks) & set(tasks)]
         if not used:
             raise ValueError(f"{owner}: no variant applies to the tasks {list(tasks)}")
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> ExperimentConfig:
-        data = dict(data)
-        data["variants"] = tuple(Variant.from_dict(v) if isinstance(v, dict) else v for v in data.get("variants", ()))
-        for name in ("tasks", "seeds"):
-            if name in data and isinstance(data[name], list):
-                data[name] = tuple(data[name])
-        return super().from_dict(data)
 
     def to_dict(self) -> dict[str, Any]:
         return _plain(dataclasses.asdict(self))

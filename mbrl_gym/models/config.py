@@ -34,18 +34,23 @@ class ModelConfig(JsonConfig):
     sigma_min: float = 1e-3
     sigma_max: float = 1.0
 
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
-        if self.kind not in ("deterministic", "stochastic"):
-            raise ValueError(f"ModelConfig.kind must be 'deterministic' or 'stochastic', got {self.kind!r}")
+    def _validate(self) -> None:
+        # kind is a Literal: the base class has checked it against ModelKind's values.
         if self.activation not in ACTIVATIONS:
             raise ValueError(f"ModelConfig.activation must be one of {ACTIVATIONS}, got {self.activation!r}")
-        if self.n_members < 1 or not self.hidden_sizes or min(self.hidden_sizes) < 1:
-            raise ValueError("ModelConfig needs n_members >= 1 and at least one hidden layer of width >= 1")
+        if self.n_members < 1:
+            raise ValueError(f"ModelConfig.n_members must be >= 1, got {self.n_members}")
+        if not self.hidden_sizes or min(self.hidden_sizes) < 1:
+            raise ValueError(
+                f"ModelConfig.hidden_sizes must list at least one layer width, each >= 1, got {self.hidden_sizes}"
+            )
         if not self.dt > 0:
             raise ValueError(f"ModelConfig.dt must be a positive number of seconds, got {self.dt!r}")
         if not 0 < self.sigma_min < self.sigma_max:
-            raise ValueError(f"need 0 < sigma_min < sigma_max, got {self.sigma_min}, {self.sigma_max}")
+            raise ValueError(
+                f"ModelConfig needs 0 < sigma_min < sigma_max, got sigma_min={self.sigma_min}, "
+                f"sigma_max={self.sigma_max}"
+            )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -84,15 +89,30 @@ class TrainingConfig(JsonConfig):
     seed: int = 0
     device: str = "auto"
 
-    def __post_init__(self) -> None:
+    def _validate(self) -> None:
         if self.multi_step_horizon < 1:
-            raise ValueError(f"multi_step_horizon must be >= 1, got {self.multi_step_horizon}")
+            raise ValueError(f"TrainingConfig.multi_step_horizon must be >= 1, got {self.multi_step_horizon}")
         if self.horizon_schedule not in ("constant", "linear"):
-            raise ValueError(f"horizon_schedule must be 'constant' or 'linear', got {self.horizon_schedule!r}")
-        if self.batch_size < 1 or self.n_updates < 1 or self.eval_every < 1:
-            raise ValueError("batch_size, n_updates and eval_every must be >= 1")
-        if self.input_noise < 0 or self.learning_rate <= 0:
-            raise ValueError("input_noise must be >= 0 and learning_rate > 0")
+            raise ValueError(
+                f"TrainingConfig.horizon_schedule must be 'constant' or 'linear', got {self.horizon_schedule!r}"
+            )
+        for name in ("batch_size", "n_updates", "eval_every"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"TrainingConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if self.schedule_steps is not None and self.schedule_steps < 1:
+            raise ValueError(
+                f"TrainingConfig.schedule_steps must be >= 1 (None: all updates), got {self.schedule_steps}"
+            )
+        if not self.learning_rate > 0:
+            raise ValueError(f"TrainingConfig.learning_rate must be > 0, got {self.learning_rate}")
+        for name in ("input_noise", "weight_decay", "grad_clip"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"TrainingConfig.{name} must be >= 0, got {getattr(self, name)}")
+        if not self.trajectory_horizon_s > 0:
+            horizon = self.trajectory_horizon_s
+            raise ValueError(f"TrainingConfig.trajectory_horizon_s must be a positive number of seconds, got {horizon}")
+        if self.seed < 0:
+            raise ValueError(f"TrainingConfig.seed must be >= 0, got {self.seed}")
 
     def horizon_at(self, update: int) -> int:
         """The multi-step horizon used at update ``update`` (0-based)."""

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import math
 
 from mbrl_gym.common.config import JsonConfig
 from mbrl_gym.envs.task_spec import parse_task_name
@@ -41,12 +40,10 @@ class PlannerConfig(JsonConfig):
     replan_interval_s: float | None = None
     dynamics_dt: float | None = None
 
-    def __post_init__(self) -> None:
+    def _validate(self) -> None:
         for name in ("horizon_s", "point_dt", "replan_interval_s", "dynamics_dt"):
             value = getattr(self, name)
-            if value is None and name in ("replan_interval_s", "dynamics_dt"):
-                continue
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            if value is not None and not value > 0:
                 raise ValueError(f"PlannerConfig.{name} must be a positive number of seconds, got {value!r}")
         if self.n_particles < 2:
             raise ValueError(f"PlannerConfig.n_particles must be >= 2, got {self.n_particles}")
