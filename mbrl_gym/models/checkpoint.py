@@ -44,25 +44,52 @@ def checkpoint_path(path: str | Path) -> Path:
     return path / "model.pt" if path.is_dir() else path
 
 
-def load_model(path: str | Path, device: str | torch.device = "cpu") -> tuple[DynamicsEnsemble, dict[str, Any]]:
-    """The ensemble saved at ``path`` (``model.pt`` or its run folder) and its metadata; corrupt or
-    foreign files raise ``ValueError``."""
+def load_torch_file(path: str | Path, map_location: str | torch.device, problem: str, remedy: str) -> Any:
+    """``torch.load`` of one of our own files, with a one-line ``ValueError`` naming the file where it cannot
+    be read (a truncated copy, a full disk at write time, another program's file).
+
+    Args:
+        path: the file.
+        map_location: where its tensors go (a device already checked with ``resolve_device``, so that a
+            failure here is the file's).
+        problem: what the file is not, e.g. ``"not a readable mbrl_gym model checkpoint"``.
+        remedy: what the user can do about it, e.g. ``"delete it to start the training over"``.
+    """
+    try:
+        return torch.load(path, map_location=map_location, weights_only=False)
+    except FileNotFoundError:
+        raise
+    except Exception as error:  # noqa: BLE001  (truncated zip, unpickling errors, ...: all mean a bad file)
+        reason = " ".join(str(error).split())  # torch's messages span lines; ours is one
+        raise ValueError(f"{path} is {problem} ({type(error).__name__}: {reason}); {remedy}") from None
+
+
+def load_model(
+    path: str | Path, device: str | torch.device = "cpu", *, remedy: str = "retrain it (mbrl-gym train-model)"
+) -> tuple[DynamicsEnsemble, dict[str, Any]]:
+    """The ensemble saved at ``path`` (``model.pt`` or its run folder) and its metadata.
+
+    Args:
+        path: the checkpoint or its run folder.
+        device: where the model goes (a checked device: see ``mbrl_gym.common.device.resolve_device``).
+        remedy: the advice that ends the error of a corrupt or foreign file.
+
+    Raises:
+        FileNotFoundError: nothing at ``path``.
+        ValueError: a corrupt or foreign file, one line naming it.
+    """
     path = checkpoint_path(path)
     if not path.exists():
         raise FileNotFoundError(f"no model at {path}")
-    try:
-        payload = torch.load(path, map_location=device, weights_only=False)
-    except Exception as error:  # truncated zip, pickle errors, ...
-        raise ValueError(
-            f"{path} is not a readable mbrl_gym model checkpoint ({type(error).__name__}: {error})"
-        ) from None
+    payload = load_torch_file(path, device, "not a readable mbrl_gym model checkpoint", remedy)
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
-        raise ValueError(f"{path} is not an mbrl_gym dynamics model (expected format {FORMAT})")
+        raise ValueError(f"{path} is not an mbrl_gym dynamics model (expected format {FORMAT}); {remedy}")
     model = DynamicsEnsemble(ModelConfig.from_dict(payload["model_config"]), payload["obs_dim"], payload["action_dim"])
     try:
         model.load_state_dict(payload["state_dict"])
     except RuntimeError as error:
-        raise ValueError(f"{path}: weights do not fit the stored configuration ({error})") from None
+        reason = " ".join(str(error).split())
+        raise ValueError(f"{path}: weights do not fit the stored configuration ({reason}); {remedy}") from None
     return model.to(device).eval(), payload["meta"]
 
 

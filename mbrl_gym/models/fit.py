@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from mbrl_gym.envs.task_spec import get_task_spec
-from mbrl_gym.models.config import ModelKind, model_preset
+from mbrl_gym.models.config import MODEL_PRESETS, ModelKind, model_preset
 from mbrl_gym.models.data import Trajectories
 from mbrl_gym.models.trainer import FitResult, train_model
 
@@ -22,7 +22,8 @@ def train_from_dataset(
     progress: bool = True,
 ) -> FitResult:
     """Fit the task's Table 1 model of ``kind`` (with overrides) on a dataset's training episodes,
-    validating on its held-out ones (the split stored with the dataset).
+    validating on its held-out ones (the split stored with the dataset). For a task without a Table 1
+    preset the model's time step defaults to the dataset's control step.
 
     Args:
         source: what :func:`mbrl_gym.data.load_episodes` accepts (a collection folder, a Minari id, ...).
@@ -40,7 +41,11 @@ def train_from_dataset(
         raise ValueError(f"dataset {episodes.info.dataset_id} does not say which task it comes from")
     spec = get_task_spec(task)
     model_config, training = model_preset(task, kind)
-    model_config = model_config.replace(**(model_overrides or {}))
+    model_overrides = dict(model_overrides or {})
+    if spec.name not in MODEL_PRESETS and model_overrides.get("dt") is None and episodes.info.control_dt is not None:
+        # Table 1 gives no model step for this task: step at the data's own control step, which always fits.
+        model_overrides["dt"] = float(episodes.info.control_dt)
+    model_config = model_config.replace(**model_overrides)
     training = training.replace(**(training_overrides or {}))
     episodes.check_compatible(spec, control_dt=model_config.dt)
     train, test = episodes.split()

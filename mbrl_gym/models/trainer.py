@@ -13,8 +13,9 @@ from typing import Any
 import numpy as np
 import torch
 
-from mbrl_gym.common.io import atomic_write_bytes, atomic_write_json
-from mbrl_gym.models.checkpoint import save_model
+from mbrl_gym.common.device import resolve_device
+from mbrl_gym.common.io import atomic_write_bytes, atomic_write_json, make_out_dir
+from mbrl_gym.models.checkpoint import load_torch_file, save_model
 from mbrl_gym.models.config import ModelConfig, TrainingConfig
 from mbrl_gym.models.data import Trajectories
 from mbrl_gym.models.ensemble import DynamicsEnsemble
@@ -24,12 +25,6 @@ from mbrl_gym.models.metrics import log_likelihood, trajectory_mse
 
 class TrainingDivergedError(RuntimeError):
     """The loss became NaN or infinite; the last good checkpoint is kept."""
-
-
-def resolve_device(device: str) -> torch.device:
-    if device == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(device)
 
 
 class WindowSampler:
@@ -141,7 +136,7 @@ def train_model(
     if (train.obs_dim, train.action_dim) != (test.obs_dim, test.action_dim):
         raise ValueError("train and test data have different observation or action sizes")
     train_k, test_k = train.subsample(k), test.subsample(k)
-    device = resolve_device(training.device)
+    device = resolve_device(training.device, "TrainingConfig.device")
     torch.manual_seed(training.seed)
     generator = torch.Generator(device=device).manual_seed(training.seed)
 
@@ -155,12 +150,16 @@ def train_model(
         raise ValueError(f"the sampler's data step {sampler.dt} s differs from the model's dt {model_config.dt} s")
     meta = {**(meta or {}), "data_dt": train.dt, "action_substeps": k}
 
-    out = Path(out_dir) if out_dir is not None else None
+    # Everything above checks the inputs; only now does anything touch the disk.
+    out = make_out_dir(out_dir) if out_dir is not None else None
     state_path = out / "training_state.pt" if out else None
     update, best_metric, best_update, history = 0, math.inf, 0, []
     configs = {"model": model_config.to_dict(), "training": training.to_dict()}
     if state_path is not None and state_path.exists():
-        state = torch.load(state_path, map_location=device, weights_only=False)
+        start_over = "delete it to start this training over (model.pt is replaced at the first validation)"
+        state = load_torch_file(state_path, device, "not a readable training state", start_over)
+        if not isinstance(state, dict) or "configs" not in state:
+            raise ValueError(f"{state_path} is not an mbrl_gym training state; {start_over}")
         if state["configs"] != configs:
             raise ValueError(f"{out} holds a training run with another configuration; use a new folder")
         model.load_state_dict(state["model"])
@@ -194,7 +193,8 @@ def train_model(
     if update > 0 and out is not None and (out / "model.pt").exists():  # resumed: the best so far is on disk
         from mbrl_gym.models.checkpoint import load_model
 
-        best_state = load_model(out / "model.pt", device)[0].state_dict()
+        start_over = f"delete it and {state_path.name} to start this training over"
+        best_state = load_model(out / "model.pt", device, remedy=start_over)[0].state_dict()
     train_time, trained = 0.0, 0
     running = []
     while update < training.n_updates:
@@ -207,7 +207,7 @@ def train_model(
             loss = multi_step_loss(model, obs, act, horizon, training.input_noise, generator)
         if not torch.isfinite(loss):
             raise TrainingDivergedError(
-                f"training diverged at update {update} (loss {float(loss)})"
+                f"training diverged at update {update} (loss {float(loss.detach())})"
                 + (f"; the last good model is kept at {out / 'model.pt'}" if out else "")
             )
         optimizer.zero_grad(set_to_none=True)

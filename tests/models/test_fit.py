@@ -72,6 +72,8 @@ def test_train_model_command(dataset, tmp_path, capsys):
         "--horizon",
         "2",
         "--no-progress",
+        "--threads",
+        "1",
     ]
     assert main(args) == 0
     assert "trajectory MSE" in capsys.readouterr().out

@@ -137,3 +137,41 @@ def test_coarser_model_step_subsamples_the_data(data):
     coarse = train.subsample(2)
     assert coarse.dt == 0.02 and len(coarse.actions[0]) == len(train.actions[0]) // 2
     torch.testing.assert_close(torch.from_numpy(coarse.actions[0][0]), torch.from_numpy(train.actions[0][:2].mean(0)))
+
+
+def test_a_truncated_training_state_or_best_model_is_named_with_what_to_do(data, tmp_path):
+    train, test = data
+    out = tmp_path / "run"
+    config = training(n_updates=20, eval_every=20)
+    train_model(train, test, MODEL, config, out_dir=out, progress=False)
+    state, best = out / "training_state.pt", out / "model.pt"
+    good_state = state.read_bytes()
+    state.write_bytes(good_state[:200])  # a copy cut short
+    with pytest.raises(ValueError, match=r"training_state\.pt is not a readable training state \(") as error:
+        train_model(train, test, MODEL, config, out_dir=out, progress=False)
+    assert str(error.value).endswith(
+        "delete it to start this training over (model.pt is replaced at the first validation)"
+    )
+    assert "\n" not in str(error.value)
+    state.write_bytes(good_state)
+    best.write_bytes(best.read_bytes()[:200])
+    with pytest.raises(ValueError, match=r"model\.pt is not a readable .*; delete it and training_state\.pt to start"):
+        train_model(train, test, MODEL, config, out_dir=out, progress=False)
+    state.unlink()
+    best.unlink()  # as the message says: the run starts over
+    assert train_model(train, test, MODEL, config, out_dir=out, progress=False).history
+
+
+def test_a_device_the_machine_lacks_is_refused_before_the_folder_is_made(data, tmp_path, monkeypatch):
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    train, test = data
+    with pytest.raises(ValueError, match=r"TrainingConfig.device='cuda': no CUDA device is available"):
+        train_model(train, test, MODEL, training(device="cuda"), out_dir=tmp_path / "run", progress=False)
+    assert not (tmp_path / "run").exists()
+
+
+def test_an_out_dir_that_is_a_file_is_refused(data, tmp_path):
+    train, test = data
+    (tmp_path / "run").write_text("")
+    with pytest.raises(ValueError, match="output folder .*run' is a file, not a folder"):
+        train_model(train, test, MODEL, training(), out_dir=tmp_path / "run", progress=False)
