@@ -38,7 +38,8 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from mbrl_gym.common.io import atomic_write_bytes, atomic_write_json
+from mbrl_gym.common.device import resolve_device
+from mbrl_gym.common.io import atomic_write_bytes, atomic_write_json, make_out_dir
 from mbrl_gym.data.agents import (
     algorithm_class,
     default_hyperparams,
@@ -74,6 +75,7 @@ class CollectionPlan:
         granularity: timesteps between points where a snapshot can fall.
         total_timesteps: the training budget after rounding to ``granularity``.
         snapshot_steps: the snapshots' timesteps.
+        device: the agent's torch device, resolved (``"cpu"``, ``"cuda"``, ``"cuda:1"``).
     """
 
     env_id: str
@@ -84,6 +86,7 @@ class CollectionPlan:
     granularity: int
     total_timesteps: int
     snapshot_steps: tuple[int, ...]
+    device: str = "cpu"
 
 
 @dataclass
@@ -109,8 +112,9 @@ class CollectResult:
 
 
 def plan_collection(config: CollectConfig) -> CollectionPlan:
-    """Resolve a config: the env's timing, the snapshot timesteps (clear errors where they do not fit)."""
+    """Resolve a config: the env's timing, the snapshot timesteps, the device (clear errors where they do not fit)."""
     _check_hyperparams(config)
+    device = str(resolve_device(config.device, "CollectConfig.device"))
     env_id = make_env_id(*config.task.split("-", 1))
     kwargs = config.env_kwargs()
     env = gym.make(env_id, **kwargs)  # ValueError for a bad control step or time limit
@@ -152,6 +156,7 @@ def plan_collection(config: CollectConfig) -> CollectionPlan:
         granularity=int(granularity),
         total_timesteps=int(total),
         snapshot_steps=tuple(int(s) for s in steps),
+        device=device,
     )
 
 
@@ -165,6 +170,9 @@ def collect(
 ) -> CollectResult:
     """Run (or resume) a collection into ``out_dir`` and return where its dataset is.
 
+    The config is checked in full (:func:`plan_collection`) before ``out_dir`` is created, so a refused
+    one leaves nothing behind; an ``out_dir`` that is a file or may not be written is refused too.
+
     Args:
         config: what to collect.
         out_dir: the collection folder (created; a rerun resumes it).
@@ -173,11 +181,10 @@ def collect(
         log: where one-line messages go (None for silence).
     """
     log = log or (lambda *_: None)
+    plan = plan_collection(config)
     # Absolute: Minari's size accounting joins relative paths twice.
-    paths = _Paths(Path(out_dir).expanduser().resolve())
-    paths.root.mkdir(parents=True, exist_ok=True)
+    paths = _Paths(make_out_dir(Path(out_dir).expanduser().resolve(), "collection folder"))
     with _exclusive(paths.root):
-        plan = plan_collection(config)  # before config.json is written, so a refused config leaves no trace
         _check_config(config, paths)
         if plan.total_timesteps != config.total_timesteps:
             log(f"training for {plan.total_timesteps} timesteps ({config.total_timesteps} rounded to whole episodes)")
@@ -275,8 +282,7 @@ def _restore(config, plan, paths, state, cls) -> tuple[BaseAlgorithm, DummyVecEn
     """The model and env to train the next snapshot from: fresh, or the last snapshot's checkpoint."""
     saved = None
     if state["snapshots"]:
-        with open(paths.root / state["checkpoint"]["state"], "rb") as handle:
-            saved = pickle.load(handle)
+        saved = _read_pickle(paths.root / state["checkpoint"]["state"], paths)
     env, seeders = _train_env(config, plan, saved["next_episodes"] if saved else [0] * config.n_envs)
     tensorboard = str(paths.root / "tensorboard")
     if saved is None:
@@ -289,17 +295,18 @@ def _restore(config, plan, paths, state, cls) -> tuple[BaseAlgorithm, DummyVecEn
             "MlpPolicy",
             env,
             seed=config.seed,
-            device=config.device,
+            device=plan.device,
             tensorboard_log=tensorboard,
             verbose=0,
             **hyperparams,
         )
         return model, env, seeders
     last = state["snapshots"][-1]
-    model = cls.load(paths.root / last["path"], env=env, device=config.device, tensorboard_log=tensorboard)
+    model = _load_snapshot(
+        cls, paths.root / last["path"], paths, env=env, device=plan.device, tensorboard_log=tensorboard
+    )
     if "replay_buffer" in state["checkpoint"]:
-        with open(paths.root / state["checkpoint"]["replay_buffer"], "rb") as handle:
-            model.replay_buffer = pickle.load(handle)
+        model.replay_buffer = _read_pickle(paths.root / state["checkpoint"]["replay_buffer"], paths)
         model.replay_buffer.device = model.device
     # load() reseeds the global generators with the model's seed; put back where training was.
     import torch
@@ -383,7 +390,7 @@ def _roll_out(config, plan, paths, state, progress) -> None:
         for i, j in todo:
             snapshot = state["snapshots"][i]
             if loaded != i:
-                model, loaded = cls.load(paths.root / snapshot["path"], device=config.device), i
+                model, loaded = _load_snapshot(cls, paths.root / snapshot["path"], paths, device=plan.device), i
             episode = record_episode(
                 model,
                 env,
@@ -612,6 +619,34 @@ def _check_config(config: CollectConfig, paths: _Paths) -> None:
             )
         return
     config.save(paths.config)
+
+
+def _corrupt(path: Path, error: BaseException, paths: _Paths) -> ValueError:
+    reason = " ".join(str(error).split()) or "empty or truncated"
+    return ValueError(
+        f"{path} is corrupt ({type(error).__name__}: {reason}); delete {paths.root} to start the collection over"
+    )
+
+
+def _read_pickle(path: Path, paths: _Paths) -> Any:
+    """A checkpoint file of this collection, or a one-line error naming it (a truncated copy of the folder)."""
+    try:
+        with open(path, "rb") as handle:
+            return pickle.load(handle)
+    except FileNotFoundError:
+        raise ValueError(f"{path} is missing; delete {paths.root} to start the collection over") from None
+    except Exception as error:  # noqa: BLE001  (unpickling raises many kinds; all mean a bad file)
+        raise _corrupt(path, error, paths) from None
+
+
+def _load_snapshot(cls: type[BaseAlgorithm], path: Path, paths: _Paths, **kwargs: Any) -> BaseAlgorithm:
+    """A snapshot of this collection, loaded with ``cls.load``, or a one-line error naming the file."""
+    if not path.exists():
+        raise ValueError(f"{path} is missing; delete {paths.root} to start the collection over")
+    try:
+        return cls.load(path, **kwargs)
+    except Exception as error:  # noqa: BLE001  (a bad zip, a torch or pickle error inside it)
+        raise _corrupt(path, error, paths) from None
 
 
 def _read_progress(paths: _Paths) -> dict[str, Any]:

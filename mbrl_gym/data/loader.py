@@ -243,14 +243,21 @@ class EpisodeDataset(Sequence[Episode]):
             base = target.unwrapped
             what = f"env {getattr(target.spec, 'id', type(base).__name__)}"
             spec = getattr(base, "spec_task", None)
-            task = task or (spec.name if spec is not None else None)
-            control_dt = control_dt or getattr(base, "control_dt", None)
-            obs_dim = obs_dim or int(np.prod(target.observation_space.shape))
-            action_dim = action_dim or int(np.prod(target.action_space.shape))
+            # Explicit arguments win; "is None", since a 0 passed in must be checked, not replaced.
+            if task is None and spec is not None:
+                task = spec.name
+            if control_dt is None:
+                control_dt = getattr(base, "control_dt", None)
+            if obs_dim is None:
+                obs_dim = int(np.prod(target.observation_space.shape))
+            if action_dim is None:
+                action_dim = int(np.prod(target.action_space.shape))
         elif isinstance(target, (TaskSpec, str)):
             spec = get_task_spec(target) if isinstance(target, str) else target
             what = f"task {spec.name}"
-            task, obs_dim, action_dim = task or spec.name, obs_dim or spec.obs_dim, action_dim or spec.action_dim
+            task = spec.name if task is None else task
+            obs_dim = spec.obs_dim if obs_dim is None else obs_dim
+            action_dim = spec.action_dim if action_dim is None else action_dim
         elif target is not None:
             raise TypeError(f"check_compatible takes an env, a TaskSpec or a task name, got {type(target).__name__}")
         name = self.info.dataset_id
@@ -263,6 +270,8 @@ class EpisodeDataset(Sequence[Episode]):
         if action_dim is not None and action_dim != self.info.action_dim:
             raise ValueError(f"dataset {name} has actions of size {self.info.action_dim}; {what} expects {action_dim}")
         if control_dt is not None and self.info.control_dt is not None:
+            if not (isinstance(control_dt, (int, float)) and math.isfinite(control_dt) and control_dt > 0):
+                raise ValueError(f"control_dt must be a positive number of seconds, got {control_dt!r}")
             ratio = control_dt / self.info.control_dt
             if ratio < 1 - 1e-9 or not math.isclose(ratio, round(ratio), rel_tol=1e-6):
                 raise ValueError(
@@ -309,7 +318,7 @@ def load_episodes(
         env_id=ours.get("env_id") or getattr(dataset.env_spec, "id", None),
         obs_dim=int(np.prod(obs_space.shape)),
         action_dim=int(np.prod(act_space.shape)),
-        control_dt=ours.get("control_dt") or _control_dt_of(dataset.env_spec),
+        control_dt=ours["control_dt"] if ours.get("control_dt") is not None else _control_dt_of(dataset.env_spec),
         physics_dt=ours.get("physics_dt"),
         metadata=ours,
         minari_metadata={k: v for k, v in metadata.items() if k != METADATA_KEY},

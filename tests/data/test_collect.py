@@ -224,7 +224,7 @@ def test_td3_ppo_and_tqc_collect_too(algo, hyperparams, tmp_path, monkeypatch):
         algo=algo,
         total_timesteps=40,
         n_snapshots=2,
-        episodes_per_snapshot=1,
+        episodes_per_snapshot=2,
         control_dt=0.05,
         time_limit_s=0.5,
         hyperparams=hyperparams,
@@ -233,7 +233,7 @@ def test_td3_ppo_and_tqc_collect_too(algo, hyperparams, tmp_path, monkeypatch):
     result = collect(config, "out", progress=False, log=None)  # a relative folder, as the CLI gets it
     data = load_episodes("out")
     assert result.dataset_id == f"mbrl_gym/cartpole-swingup-{algo}-v0"
-    assert len(data) == 2 and data.snapshots == [0, 1] and data.info.metadata["algo"] == algo
+    assert len(data) == 4 and data.snapshots == [0, 1] and data.info.metadata["algo"] == algo
     if algo == "td3":  # a deterministic actor explores with the configured Gaussian noise in rollouts too
         assert "NormalActionNoise" in data.info.metadata["hyperparameters"]["action_noise"]
 
@@ -304,6 +304,8 @@ def test_the_cli_resumes_a_finished_collection_and_prints_its_summary(tiny_colle
         json.dumps(TINY["hyperparams"]),
         "--log-transitions",
         "--no-progress",
+        "--threads",
+        "1",
         "--out",
         str(out),
     ]
@@ -352,3 +354,37 @@ def test_a_collect_process_killed_with_sigkill_resumes_to_the_same_dataset(tiny_
     resumed = collect(config, out, progress=False, log=None)  # takes over the dead process's lock
     assert resumed.summary == reference.summary
     assert_same_episodes(load_episodes(out), load_episodes(reference.out_dir))
+
+
+def test_a_corrupt_snapshot_met_on_resume_is_named_with_what_to_do(tiny_collection, tmp_path):
+    _, result = tiny_collection
+    out = tmp_path / "copy"
+    shutil.copytree(result.out_dir, out)
+    (out / "episodes" / "snapshot_0" / "episode_0000.npz").unlink()  # a rollout to redo from snapshot 0
+    snapshot = out / "snapshots" / "snapshot_0.zip"
+    snapshot.write_bytes(snapshot.read_bytes()[:300])
+    with pytest.raises(
+        ValueError, match=r"snapshot_0\.zip is corrupt \(.*\); delete .*copy to start the collection over"
+    ):
+        collect(tiny_config(), out, progress=False, log=None)
+    snapshot.unlink()
+    with pytest.raises(ValueError, match=r"snapshot_0\.zip is missing; delete"):
+        collect(tiny_config(), out, progress=False, log=None)
+
+
+def test_a_refused_collection_leaves_no_folder_and_a_file_is_no_folder(tmp_path):
+    with pytest.raises(ValueError, match="shorter than one training episode"):
+        collect(tiny_config(total_timesteps=5), tmp_path / "run", progress=False, log=None)
+    assert not (tmp_path / "run").exists()
+    (tmp_path / "file").write_text("mine")
+    with pytest.raises(ValueError, match="collection folder .*file' is a file, not a folder"):
+        collect(tiny_config(), tmp_path / "file", progress=False, log=None)
+    assert (tmp_path / "file").read_text() == "mine"
+
+
+def test_the_agent_device_is_resolved_before_the_folder_is_made(tmp_path, monkeypatch):
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    assert plan_collection(tiny_config(device="auto")).device == "cpu"
+    with pytest.raises(ValueError, match=r"CollectConfig.device='cuda': no CUDA device is available"):
+        collect(tiny_config(device="cuda"), tmp_path / "run", progress=False, log=None)
+    assert not (tmp_path / "run").exists()

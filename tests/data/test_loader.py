@@ -113,6 +113,11 @@ def test_data_of_another_task_or_size_is_refused_by_name(data):
     with pytest.raises(ValueError, match="not a whole multiple of dataset .* control step 0.05 s"):
         data.check_compatible(control_dt=0.075)
     data.check_compatible(gym.make("mbrl_gym/cartpole-swingup-v0", control_timestep=0.1))  # a coarser model step
+    # An explicit step is checked, never replaced by the env's own (0.05 s here, which would pass).
+    env = gym.make("mbrl_gym/cartpole-swingup-v0", control_timestep=0.05)
+    for bad in (0, 0.0, float("nan")):
+        with pytest.raises(ValueError, match="control_dt must be a positive number of seconds"):
+            data.check_compatible(env, control_dt=bad)
     with pytest.raises(ValueError, match="holds cartpole-swingup episodes"):
         load_episodes(data.info.path, task="walker-walk")
 
