@@ -14,8 +14,10 @@ import gymnasium as gym
 import numpy as np
 
 from mbrl_gym.common.config import JsonConfig
-from mbrl_gym.common.io import atomic_write_json, atomic_write_text
+from mbrl_gym.common.device import resolve_device
+from mbrl_gym.common.io import atomic_write_json, atomic_write_text, make_out_dir
 from mbrl_gym.common.plotting import pyplot, save_figure
+from mbrl_gym.common.threads import check_threads, default_threads
 from mbrl_gym.envs.task_spec import env_id, parse_task_name
 from mbrl_gym.evaluation.episodes import EpisodeResult, run_episode, summarize
 from mbrl_gym.planning.config import PlannerConfig, planner_preset
@@ -33,9 +35,11 @@ class EvaluationConfig(JsonConfig):
         episodes: number of episodes, seeds ``seed, seed + 1, ...``.
         seed: first environment seed (the planner is seeded with it too).
         control_dt: the environment's control step; default the planner's replan interval
-            (the paper's setting) or dm_control's.
+            (the paper's setting), else a learned model's data step, else dm_control's.
         time_limit_s: episode length; default dm_control's full length.
-        n_threads: MuJoCo threads for true-model rollouts.
+        n_threads: MuJoCo threads for true-model rollouts; None: the thread policy
+            (``mbrl_gym.common.threads.default_threads``). Torch's threads are the process's
+            (``configure_threads``; the CLI's ``--threads`` sets both).
         device: torch device of a learned model (``"cpu"``, ``"cuda"``; ``"auto"``: CUDA when present).
     """
 
@@ -45,7 +49,7 @@ class EvaluationConfig(JsonConfig):
     seed: int = 0
     control_dt: float | None = None
     time_limit_s: float | None = None
-    n_threads: int = 2
+    n_threads: int | None = None
     device: str = "cpu"
 
     def _validate(self) -> None:
@@ -89,85 +93,151 @@ def evaluate(
 ) -> dict[str, Any]:
     """Run ``config.episodes`` episodes and return the summary; with ``out_dir``, write
     ``config.json``, ``episodes.jsonl`` (one line per finished episode; a rerun skips them),
-    ``episodes.csv``, ``summary.json``, a reward-discrepancy histogram and TensorBoard logs."""
+    ``episodes.csv``, ``summary.json``, a reward-discrepancy histogram and TensorBoard logs.
+
+    The task, the model, its device and the timing are all checked before ``out_dir`` is touched. A
+    folder holding finished episodes is resumed by the same evaluation only (more or fewer episodes
+    are fine; the threads are not part of it) and refused otherwise, naming the fields that differ. A
+    folder without finished episodes (a run that failed before its first episode ended) may be
+    reused by any evaluation.
+
+    Args:
+        config: what to run.
+        planner: the planner's settings; default the Table 1 preset of the task.
+        out_dir: the run folder (created); None keeps the results in memory only.
+        progress: a tqdm bar over the episodes' steps.
+
+    Returns:
+        The summary: task, model and :func:`~mbrl_gym.evaluation.summarize`'s statistics.
+    """
     domain, task = parse_task_name(config.task)
-    planner = planner_preset(f"{domain}-{task}") if planner is None else planner
-    model_record = None if config.model == "true" else _model_record(config.model)
-    control_dt = config.control_dt or planner.replan_interval_s
+    name = f"{domain}-{task}"
+    planner = planner_preset(name) if planner is None else planner
+    learned = config.model != "true"
+    model_record = _model_record(config.model) if learned else None
+    dynamics = None
+    if learned:
+        from mbrl_gym.planning.learned import LearnedDynamics
+
+        device = resolve_device(config.device, "EvaluationConfig.device")
+        dynamics = LearnedDynamics.from_checkpoint(config.model, task=name, device=str(device), seed=config.seed)
+    control_dt = config.control_dt
+    if control_dt is None:
+        control_dt = planner.replan_interval_s
+    if control_dt is None and dynamics is not None:
+        # No preset step (a task without a Table 1 entry): the step of the data the model learned from.
+        control_dt = dynamics.dt / dynamics.action_substeps
     env_kwargs: dict[str, Any] = {}
     if control_dt is not None:
         env_kwargs["control_timestep"] = control_dt
     if config.time_limit_s is not None:
         env_kwargs["time_limit_s"] = config.time_limit_s
     env = gym.make(env_id(domain, task), **env_kwargs)
-
-    out = Path(out_dir) if out_dir is not None else None
-    done: dict[int, EpisodeResult] = {}
-    record = {"evaluation": config.to_dict(), "planner": planner.to_dict(), "env_kwargs": env_kwargs}
-    if model_record is not None:
-        record["learned_model"] = model_record
     writer = None
-    if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
-        config_path = out / "config.json"
-        if config_path.exists():
-            previous = json.loads(config_path.read_text())
-            previous.pop("versions", None)
-            current = json.loads(json.dumps(record))
-            # More or fewer episodes of the same evaluation reuse the finished ones.
-            previous.get("evaluation", {}).pop("episodes", None)
-            current["evaluation"].pop("episodes", None)
-            if previous != current:
-                raise ValueError(f"{out} holds an evaluation with another config; use a new --out folder")
-        atomic_write_json(config_path, {**record, "versions": _versions()})
-        done = {r.seed: r for r in _read_episodes(out / "episodes.jsonl")}
-        from torch.utils.tensorboard import SummaryWriter
+    try:
+        if dynamics is None:
+            n_threads = check_threads(config.n_threads, "EvaluationConfig.n_threads") or default_threads()
+            policy = true_model_policy(env, planner, seed=config.seed, n_threads=n_threads)
+        else:
+            policy = learned_model_policy(
+                dynamics, planner, task=name, control_dt=env.unwrapped.control_dt, seed=config.seed
+            )
 
-        writer = SummaryWriter(str(out / "tensorboard"))
-
-    seeds = [config.seed + i for i in range(config.episodes)]
-    todo = [s for s in seeds if s not in done]
-    bar = None
-    if progress and todo:
-        from tqdm.auto import tqdm
-
-        steps = env.unwrapped.max_episode_steps or 0
-        bar = tqdm(total=steps * len(todo), desc=f"{domain}-{task} ({config.model})", unit="step", mininterval=2)
-    if config.model == "true":
-        policy = true_model_policy(env, planner, seed=config.seed, n_threads=config.n_threads)
-    else:
-        from mbrl_gym.models.trainer import resolve_device
-
-        policy = learned_model_policy(
-            config.model,
-            planner,
-            task=f"{domain}-{task}",
-            control_dt=env.unwrapped.control_dt,
-            seed=config.seed,
-            device=str(resolve_device(config.device)),
-        )
-    for seed in todo:
-        result = run_episode(env, policy, seed, progress=bar)
-        done[seed] = result
+        out = Path(out_dir) if out_dir is not None else None
+        done: dict[int, EpisodeResult] = {}
+        record = {"evaluation": config.to_dict(), "planner": planner.to_dict(), "env_kwargs": env_kwargs}
+        if model_record is not None:
+            record["learned_model"] = model_record
         if out is not None:
-            _append_episode(out / "episodes.jsonl", result)
+            done = _claim_folder(out, record)
+            from torch.utils.tensorboard import SummaryWriter
+
+            writer = SummaryWriter(str(out / "tensorboard"))
+
+        seeds = [config.seed + i for i in range(config.episodes)]
+        todo = [s for s in seeds if s not in done]
+        bar = None
+        if progress and todo:
+            from tqdm.auto import tqdm
+
+            steps = env.unwrapped.max_episode_steps or 0
+            bar = tqdm(total=steps * len(todo), desc=f"{name} ({config.model})", unit="step", mininterval=2)
+        for seed in todo:
+            result = run_episode(env, policy, seed, progress=bar)
+            done[seed] = result
+            if out is not None:
+                _append_episode(out / "episodes.jsonl", result)
+            if writer is not None:
+                writer.add_scalar("eval/score", result.score, seed)
+                writer.add_scalar("eval/task_score", result.task_score, seed)
+                writer.add_scalar("eval/replan_time_s", result.replan_time_s, seed)
+                writer.add_histogram("eval/reward_discrepancy", np.asarray(result.reward_discrepancy), seed)
+        if bar is not None:
+            bar.close()
+    finally:
+        env.close()
         if writer is not None:
-            writer.add_scalar("eval/score", result.score, seed)
-            writer.add_scalar("eval/task_score", result.task_score, seed)
-            writer.add_scalar("eval/replan_time_s", result.replan_time_s, seed)
-            writer.add_histogram("eval/reward_discrepancy", np.asarray(result.reward_discrepancy), seed)
-    if bar is not None:
-        bar.close()
-    env.close()
+            writer.close()
     results = [done[s] for s in seeds]
-    summary = {"task": f"{domain}-{task}", "model": config.model, **summarize(results)}
+    summary = {"task": name, "model": config.model, **summarize(results)}
     if out is not None:
         atomic_write_json(out / "summary.json", summary)
         atomic_write_text(out / "episodes.csv", _episodes_csv(results))
-        _plot_discrepancy(results, out / "reward_discrepancy.png", f"{domain}-{task} ({config.model} model)")
-    if writer is not None:
-        writer.close()
+        _plot_discrepancy(results, out / "reward_discrepancy.png", f"{name} ({config.model} model)")
     return summary
+
+
+# Fields that change how fast an evaluation runs, not what it computes: a rerun may change them.
+_NOT_COMPARED = ("episodes", "n_threads")
+
+
+def _claim_folder(out: Path, record: dict[str, Any]) -> dict[int, EpisodeResult]:
+    """Make ``out`` this evaluation's folder and return its finished episodes by seed.
+
+    A folder with finished episodes must hold the same evaluation (``ValueError`` naming the fields
+    that differ); one without any is taken over, its ``config.json`` rewritten.
+    """
+    make_out_dir(out, "evaluation folder")
+    config_path = out / "config.json"
+    finished = _read_episodes(out / "episodes.jsonl")
+    if finished:
+        if not config_path.exists():
+            raise ValueError(
+                f"{out} holds {len(finished)} finished episode(s) but no config.json, so they cannot be "
+                "matched to this evaluation; use a new --out folder or delete this one"
+            )
+        try:
+            previous = json.loads(config_path.read_text())
+        except json.JSONDecodeError as error:
+            raise ValueError(f"{config_path} is corrupt ({error}); delete the folder to start again") from None
+        changed = _differences(_comparable(previous), _comparable(record))
+        if changed:
+            raise ValueError(
+                f"{out} holds {len(finished)} finished episode(s) of an evaluation with another config "
+                f"({'; '.join(changed)}); use a new --out folder or delete this one"
+            )
+    atomic_write_json(config_path, {**record, "versions": _versions()})
+    return {r.seed: r for r in finished}
+
+
+def _comparable(record: dict[str, Any]) -> dict[str, Any]:
+    """The record as JSON values, without what a rerun may change."""
+    plain = json.loads(json.dumps(record))
+    plain.pop("versions", None)
+    for name in _NOT_COMPARED:
+        plain.get("evaluation", {}).pop(name, None)
+    return plain
+
+
+def _differences(before: Any, after: Any, where: str = "") -> list[str]:
+    """``"field: old -> new"`` for every leaf that differs between two JSON values (dotted paths)."""
+    if isinstance(before, dict) and isinstance(after, dict):
+        return [
+            line
+            for key in sorted(set(before) | set(after))
+            for line in _differences(before.get(key), after.get(key), f"{where}.{key}" if where else key)
+        ]
+    return [] if before == after else [f"{where}: {before!r} -> {after!r}"]
 
 
 def _model_record(model: str) -> dict[str, Any]:

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from mbrl_gym.common.device import resolve_device
 from mbrl_gym.envs.rewards import TaskReward
 from mbrl_gym.envs.task_spec import get_task_spec
 from mbrl_gym.models.checkpoint import load_model
@@ -46,6 +47,8 @@ class LearnedDynamics(Dynamics):
         seed: int = 0,
         task: str | None = None,
     ):
+        if reward is None:
+            raise ValueError("reward is None: the task has no batched reward, so it cannot be planned with")
         if reward.obs_dim != model.obs_dim or reward.action_dim != model.action_dim:
             raise ValueError(
                 f"the model predicts {model.obs_dim} observations from {model.action_dim} actions, but the task's "
@@ -70,10 +73,26 @@ class LearnedDynamics(Dynamics):
         """Load a trained model (``model.pt`` or its folder) with its task's reward and bounds.
 
         ``task`` defaults to the one the model was trained for; a different task is allowed
-        (transfer between walker tasks) if its observation and action sizes match.
+        (transfer between walker tasks) if its observation and action sizes match and it has a
+        batched reward (``ValueError`` otherwise).
         """
-        model, meta = load_model(path, device or "cpu")
-        spec = get_task_spec(task or meta.get("task") or "")
+        device = resolve_device("cpu" if device is None else device)
+        model, meta = load_model(path, device)
+        trained_on = meta.get("task")
+        if task is None and trained_on is None:
+            raise ValueError(f"the model at {path} does not say which task it was trained for; give the task")
+        spec = get_task_spec(task if task is not None else trained_on)
+        if spec.reward is None:
+            raise ValueError(
+                f"{spec.name} has no batched reward, so it cannot be planned with; "
+                "`mbrl-gym envs` lists each task's batched_reward"
+            )
+        if (spec.obs_dim, spec.action_dim) != (model.obs_dim, model.action_dim):
+            raise ValueError(
+                f"the model at {path} was trained on {trained_on or 'another task'} (observation size {model.obs_dim}, "
+                f"action size {model.action_dim}); {spec.name} has observation size {spec.obs_dim} and action size "
+                f"{spec.action_dim}, so the model cannot plan there; train one on {spec.name}'s data"
+            )
         return cls(
             model,
             spec.reward,

@@ -28,8 +28,12 @@ def test_evaluate_writes_results_and_resumes(tmp_path):
     evaluate(small(episodes=3), PLANNER, out_dir=out, progress=False)
     again = (out / "episodes.jsonl").read_text().splitlines()
     assert again[:2] == lines and len(again) == 3
-    with pytest.raises(ValueError, match="another config"):
+    with pytest.raises(
+        ValueError, match=r"holds 3 finished episode\(s\) .* another config \(evaluation\.seed: 0 -> 5\)"
+    ):
         evaluate(small(seed=5), PLANNER, out_dir=out, progress=False)
+    # Threads change the speed, not the episodes: a rerun with other threads resumes.
+    assert evaluate(small(episodes=3, n_threads=1), PLANNER, out_dir=out, progress=False)["episodes"] == 3
 
 
 def test_corrupt_episode_log_is_a_clear_error(tmp_path):
@@ -86,5 +90,65 @@ def test_evaluate_with_a_learned_model_records_it_and_refuses_a_changed_one(tmp_
     episode = json.loads((out / "episodes.jsonl").read_text().splitlines()[0])
     assert episode["steps"] == 20 and max(abs(d) for d in episode["reward_discrepancy"]) > 1e-6
     _saved_cartpole_model(tmp_path / "model", seed=1)  # retrained in place
-    with pytest.raises(ValueError, match="another config"):
+    with pytest.raises(
+        ValueError, match=r"another config \(learned_model\.sha256_16: '[0-9a-f]{16}' -> '[0-9a-f]{16}'\)"
+    ):
         evaluate(small(model=str(tmp_path / "model"), episodes=1), PLANNER, out_dir=out, progress=False)
+
+
+def test_a_folder_without_finished_episodes_may_be_reused_by_another_evaluation(tmp_path, monkeypatch):
+    import mbrl_gym.evaluation.runner as runner_module
+
+    def killed(*args, **kwargs):
+        raise RuntimeError("killed during the first episode")
+
+    out = tmp_path / "run"
+    monkeypatch.setattr(runner_module, "run_episode", killed)
+    with pytest.raises(RuntimeError, match="killed"):
+        evaluate(small(episodes=1), PLANNER, out_dir=out, progress=False)
+    assert (out / "config.json").exists() and not (out / "episodes.jsonl").exists()
+    monkeypatch.undo()
+    summary = evaluate(small(episodes=1, seed=5), PLANNER, out_dir=out, progress=False)
+    assert summary["episodes"] == 1
+    assert json.loads((out / "config.json").read_text())["evaluation"]["seed"] == 5
+    assert [json.loads(x)["seed"] for x in (out / "episodes.jsonl").read_text().splitlines()] == [5]
+
+
+def test_a_corrupt_model_leaves_no_folder_and_the_fixed_model_runs_there(tmp_path):
+    (tmp_path / "model").mkdir()
+    (tmp_path / "model" / "model.pt").write_bytes(b"PK\x03\x04 truncated")
+    out = tmp_path / "run"
+    config = small(model=str(tmp_path / "model"), episodes=1)
+    with pytest.raises(
+        ValueError, match=r"model\.pt is not a readable mbrl_gym model checkpoint \(.*\); retrain it"
+    ) as error:
+        evaluate(config, PLANNER, out_dir=out, progress=False)
+    assert "\n" not in str(error.value)
+    assert not out.exists()
+    _saved_cartpole_model(tmp_path / "model")
+    assert evaluate(config, PLANNER, out_dir=out, progress=False)["episodes"] == 1
+
+
+def test_episodes_without_their_config_are_not_reused(tmp_path):
+    out = tmp_path / "run"
+    evaluate(small(episodes=1), PLANNER, out_dir=out, progress=False)
+    (out / "config.json").unlink()
+    with pytest.raises(ValueError, match=r"holds 1 finished episode\(s\) but no config.json"):
+        evaluate(small(episodes=1), PLANNER, out_dir=out, progress=False)
+
+
+def test_a_learned_model_without_a_preset_step_runs_the_env_at_its_data_step(tmp_path):
+    import torch
+
+    from mbrl_gym.models import DynamicsEnsemble, ModelConfig, save_model
+
+    # A 0.04 s model learned from 0.02 s data (2 control steps per model step); cartpole's own step is 0.01 s.
+    model = DynamicsEnsemble(ModelConfig(hidden_sizes=(8,), n_members=2, dt=0.04), 5, 1)
+    obs = torch.randn(50, 5)
+    model.fit_statistics(obs, torch.rand(50, 1) * 2 - 1, obs + 0.01 * torch.randn(50, 5))
+    save_model(model, tmp_path / "model" / "model.pt", {"task": "cartpole-swingup", "action_substeps": 2})
+    planner = PLANNER.replace(replan_interval_s=None, dynamics_dt=None)
+    out = tmp_path / "run"
+    evaluate(small(model=str(tmp_path / "model"), episodes=1), planner, out_dir=out, progress=False)
+    assert json.loads((out / "config.json").read_text())["env_kwargs"]["control_timestep"] == pytest.approx(0.02)
+    assert json.loads((out / "episodes.jsonl").read_text())["steps"] == 10  # 0.2 s at 0.02 s

@@ -56,7 +56,7 @@ def test_from_checkpoint_checks_sizes_and_plans(tmp_path):
     save_model(model, tmp_path / "model.pt", {"task": "cartpole-swingup", "action_substeps": 2})
     dynamics = LearnedDynamics.from_checkpoint(tmp_path)
     assert dynamics.action_substeps == 2 and dynamics.n_members == 3
-    with pytest.raises(ValueError, match="expects 24 and 6"):
+    with pytest.raises(ValueError, match="walker-walk has observation size 24 and action size 6"):
         LearnedDynamics.from_checkpoint(tmp_path, task="walker-walk")
     config = planner_preset("cartpole-swingup", n_particles=16, horizon_s=0.2, point_dt=0.05)
     policy = MPCPolicy(dynamics, config, control_dt=0.01)
