@@ -7,6 +7,33 @@ import json
 import sys
 from collections.abc import Sequence
 
+THREADS_HELP = "the cores this job may use (torch, OpenMP and MuJoCo threads); default: the thread policy"
+
+
+def _threads(args: argparse.Namespace) -> int:
+    """Apply ``--threads`` to this process (torch, OpenMP/BLAS) before anything starts its thread pools."""
+    from mbrl_gym.common.threads import configure_threads
+
+    if args.threads is not None and args.threads < 1:
+        raise ValueError(f"--threads must be a positive number of threads, got {args.threads}")
+    return configure_threads(args.threads)
+
+
+def _check_device(device: str | None) -> None:
+    """``--device`` names a device this machine has (a clear error now rather than inside torch later)."""
+    if device is not None:
+        from mbrl_gym.common.device import resolve_device
+
+        resolve_device(device, "--device")
+
+
+def _check_out(out: str) -> str:
+    """``--out`` can be written (checked before any work starts; nothing is created here)."""
+    from mbrl_gym.common.io import check_out_dir
+
+    check_out_dir(out, "--out")
+    return out
+
 
 def _cmd_envs(args: argparse.Namespace) -> int:
     from dm_control import suite
@@ -48,15 +75,22 @@ def _cmd_envs(args: argparse.Namespace) -> int:
 
 def _cmd_demo(args: argparse.Namespace) -> int:
     from mbrl_gym.demo import DemoConfig, run_demo
+    from mbrl_gym.envs.task_spec import get_task_spec
 
     config = (
         DemoConfig.quick(task=args.task, seed=args.seed) if args.quick else DemoConfig(task=args.task, seed=args.seed)
     )
     if args.seconds is not None:
         config = config.replace(episode_s=args.seconds)
-    run_demo(
-        config, args.out or f"runs/demo/{args.task}{'-quick' if args.quick else ''}", progress=not args.no_progress
-    )
+    spec = get_task_spec(config.task)
+    if not spec.has_batched_reward:  # found now, not after collecting and training for minutes
+        raise ValueError(
+            f"{spec.name} has no batched reward, so it cannot be planned with; `mbrl-gym envs` lists each task's "
+            "batched_reward"
+        )
+    out = _check_out(args.out or f"runs/demo/{args.task}{'-quick' if args.quick else ''}")
+    _threads(args)
+    run_demo(config, out, progress=not args.no_progress)
     return 0
 
 
@@ -74,7 +108,10 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     from mbrl_gym.evaluation import EvaluationConfig, evaluate
     from mbrl_gym.planning import planner_preset
 
-    overrides = {k: v for k, v in {"n_particles": args.n_particles, "n_iterations": args.n_iterations}.items() if v}
+    # "is not None": a 0 must reach the config's check, not silently mean "the preset's".
+    overrides = {
+        k: v for k, v in {"n_particles": args.n_particles, "n_iterations": args.n_iterations}.items() if v is not None
+    }
     planner = planner_preset(args.task, **overrides)
     config = EvaluationConfig(
         task=args.task,
@@ -86,7 +123,10 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         n_threads=args.threads,
         device=args.device,
     )
-    out = args.out or f"runs/evaluate/{args.task}-{_model_label(args.model)}-seed{args.seed}"
+    if config.model != "true":
+        _check_device(config.device)
+    out = _check_out(args.out or f"runs/evaluate/{args.task}-{_model_label(args.model)}-seed{args.seed}")
+    _threads(args)
     summary = evaluate(config, planner, out_dir=out, progress=not args.no_progress)
     score, task_score = summary["score"], summary["task_score"]
     print(
@@ -106,7 +146,10 @@ def _cmd_collect(args: argparse.Namespace) -> int:
         hyperparams = json.loads(args.hyperparams) if args.hyperparams else {}
     except json.JSONDecodeError as error:
         raise ValueError(f"--hyperparams is not valid JSON: {error}") from None
-    steps = [int(s) for s in args.snapshot_steps.split(",")] if args.snapshot_steps else None
+    try:
+        steps = [int(s) for s in args.snapshot_steps.split(",")] if args.snapshot_steps else None
+    except ValueError:
+        raise ValueError(f"--snapshot-steps takes timesteps separated by commas, got {args.snapshot_steps!r}") from None
     config = CollectConfig(
         task=args.task,
         algo=args.algo,
@@ -126,7 +169,9 @@ def _cmd_collect(args: argparse.Namespace) -> int:
         log_transitions=args.log_transitions,
         device=args.device,
     )
-    out = args.out or f"runs/collect/{config.task}-{config.algo}-seed{config.seed}"
+    _check_device(config.device)
+    out = _check_out(args.out or f"runs/collect/{config.task}-{config.algo}-seed{config.seed}")
+    _threads(args)
     result = collect(config, out, progress=not args.no_progress)
     print(f"load it with mbrl_gym.data.load_episodes({str(result.out_dir)!r})")
     print(f"or by id {result.dataset_id!r} with MINARI_DATASETS_PATH={result.out_dir / 'minari'}")
@@ -152,7 +197,9 @@ def _cmd_train_model(args: argparse.Namespace) -> int:
         }.items()
         if v is not None
     }
-    out = args.out or f"runs/models/{args.kind}"
+    _check_device(args.device)
+    out = _check_out(args.out or f"runs/models/{args.kind}")
+    _threads(args)
     result = train_from_dataset(
         args.dataset,
         kind=args.kind,
@@ -186,9 +233,18 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
             raise ValueError(f"--dataset takes TASK=PATH, got {item!r}")
         datasets[task] = path
     config = get_experiment(args.name, quick=args.quick, tasks=args.tasks, seeds=args.seeds, datasets=datasets)
-    out = args.out or f"runs/experiments/{args.name}" + ("-quick" if args.quick else "")
+    if args.workers < 1:
+        raise ValueError(f"--workers must be a positive number of processes, got {args.workers}")
+    out = _check_out(args.out or f"runs/experiments/{args.name}" + ("-quick" if args.quick else ""))
+    _threads(args)
     summary = run_experiment(
-        config, out, backend=args.backend, workers=args.workers, address=args.address, progress=not args.no_progress
+        config,
+        out,
+        backend=args.backend,
+        workers=args.workers,
+        address=args.address,
+        threads_per_worker=args.threads,
+        progress=not args.no_progress,
     )
     print(
         f"{config.name}: {summary.done} runs finished, {summary.skipped} already done, {len(summary.failed)} failed"
@@ -220,7 +276,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("evaluate", help="plan on a task for some episodes and report normalised scores")
     p.add_argument("--task", required=True, help="e.g. cartpole-swingup")
     p.add_argument("--model", default="true", help="'true' plans with the simulator; else a model.pt or its run folder")
-    p.add_argument("--device", default="cpu", help="torch device of a learned model: cpu, cuda or auto")
+    p.add_argument("--device", default="cpu", help="torch device of a learned model: cpu, cuda, cuda:N or auto")
     p.add_argument("--episodes", type=int, default=3)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", help="run folder (default runs/evaluate/<task>-<model>-seed<seed>); reruns resume")
@@ -228,7 +284,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--time-limit-s", type=float, help="episode length in s (default: dm_control's)")
     p.add_argument("--n-particles", type=int, help="override the preset's particles")
     p.add_argument("--n-iterations", type=int, help="override the preset's CEM iterations")
-    p.add_argument("--threads", type=int, default=2, help="MuJoCo threads")
+    p.add_argument("--threads", type=int, help=THREADS_HELP)
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_evaluate)
 
@@ -249,7 +305,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--deterministic", action="store_true", help="roll out mean actions instead of sampling")
     p.add_argument("--dataset-id", help="Minari id (default mbrl_gym/<task>-<algo>-v0)")
     p.add_argument("--log-transitions", action="store_true", help="also store every training transition")
-    p.add_argument("--device", default="cpu", help="torch device of the agent")
+    p.add_argument("--device", default="cpu", help="torch device of the agent: cpu, cuda, cuda:N or auto")
+    p.add_argument("--threads", type=int, help=THREADS_HELP)
     p.add_argument("--out", help="collection folder (default runs/collect/<task>-<algo>-seed<seed>); reruns resume")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_collect)
@@ -268,7 +325,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--hidden", type=int, nargs="+", help="hidden layer widths, e.g. 128 128")
     p.add_argument("--dt", type=float, help="model time step in s (a multiple of the data's)")
     p.add_argument("--seed", type=int)
-    p.add_argument("--device", help="auto (default), cpu or cuda")
+    p.add_argument("--device", help="auto (default: CUDA where present), cpu, cuda or cuda:N")
+    p.add_argument("--threads", type=int, help=THREADS_HELP)
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_train_model)
 
@@ -280,6 +338,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seconds", type=float, help="episode length in s (default: dm_control's)")
     p.add_argument("--quick", action="store_true", help="a seconds-long smoke version")
     p.add_argument("--out", help="output folder (default runs/demo/<task>); reruns resume")
+    p.add_argument("--threads", type=int, help=THREADS_HELP)
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_demo)
 
@@ -294,6 +353,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--backend", choices=["local", "ray"], default="local")
     p.add_argument("--address", help="Ray cluster address (default: start a local Ray)")
     p.add_argument("--workers", type=int, default=1, help="local worker processes (1: in this process)")
+    p.add_argument(
+        "--threads", type=int, help="threads per worker (torch, OpenMP and MuJoCo); default: the cores / --workers"
+    )
     p.add_argument("--out", help="results folder (default runs/experiments/<name>[-quick]); reruns skip finished runs")
     p.add_argument("--dataset", action="append", metavar="TASK=PATH", help="use this collection for TASK")
     p.add_argument("--no-progress", action="store_true")

@@ -1,5 +1,7 @@
 import json
 
+import pytest
+
 from mbrl_gym.cli import main
 
 
@@ -26,6 +28,8 @@ def test_evaluate_command_prints_scores(tmp_path, capsys):
         "--out",
         str(tmp_path / "ev"),
         "--no-progress",
+        "--threads",
+        "1",
     ]
     assert main(args) == 0
     out = capsys.readouterr().out
@@ -36,3 +40,27 @@ def test_evaluate_command_prints_scores(tmp_path, capsys):
 def test_errors_exit_with_code_2(capsys):
     assert main(["evaluate", "--task", "not-a-task", "--no-progress"]) == 2
     assert "unknown task" in capsys.readouterr().err
+
+
+def test_a_task_without_a_preset_runs_collect_train_evaluate_with_no_step_flags(tmp_path, capsys):
+    """pendulum-swingup has no Table 1 preset; dm_control steps it every 0.02 s. The model's step follows the
+    dataset's control step and the evaluation's environment follows the model's data step."""
+    from mbrl_gym.models.checkpoint import read_meta
+
+    tiny = json.dumps({"learning_starts": 20, "batch_size": 16, "policy_kwargs": {"net_arch": [16, 16]}})
+    fast = ["--no-progress", "--threads", "1"]
+    collect = ["collect", "--task", "pendulum-swingup", "--timesteps", "40", "--snapshots", "2"]
+    collect += ["--episodes-per-snapshot", "2", "--time-limit-s", "0.4", "--hyperparams", tiny]
+    assert main([*collect, "--out", str(tmp_path / "data"), *fast]) == 0
+    train = ["train-model", "--dataset", str(tmp_path / "data"), "--updates", "10", "--eval-every", "10"]
+    train += ["--members", "2", "--hidden", "16", "--horizon", "2"]
+    assert main([*train, "--out", str(tmp_path / "model"), *fast]) == 0
+    meta = read_meta(tmp_path / "model" / "model.pt")
+    assert meta["model_config"]["dt"] == pytest.approx(0.02) and meta["meta"]["action_substeps"] == 1
+    evaluate = ["evaluate", "--task", "pendulum-swingup", "--model", str(tmp_path / "model"), "--episodes", "1"]
+    evaluate += ["--time-limit-s", "0.1", "--n-particles", "10"]
+    assert main([*evaluate, "--out", str(tmp_path / "ev"), *fast]) == 0
+    record = json.loads((tmp_path / "ev" / "config.json").read_text())
+    assert record["env_kwargs"]["control_timestep"] == pytest.approx(0.02)
+    assert json.loads((tmp_path / "ev" / "episodes.jsonl").read_text())["steps"] == 5  # 0.1 s at 0.02 s
+    assert "pendulum-swingup (" in capsys.readouterr().out

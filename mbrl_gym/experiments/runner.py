@@ -13,16 +13,16 @@ import dataclasses
 import datetime
 import json
 import multiprocessing
-import os
 import platform
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from mbrl_gym.common.io import atomic_write_json
+from mbrl_gym.common.threads import available_cores, check_threads, configure_threads
 from mbrl_gym.experiments.config import ExperimentConfig
 from mbrl_gym.experiments.plan import Plan, RunSpec, expand
-from mbrl_gym.experiments.stages import execute, set_threads
+from mbrl_gym.experiments.stages import execute
 
 BACKENDS = ("local", "ray")
 
@@ -57,7 +57,7 @@ class _InlineBackend:
 
     def __init__(self, threads: int):
         self.threads = threads
-        set_threads(threads)
+        configure_threads(threads)
 
     def submit(self, kind: str, payload: dict[str, Any]) -> Any:
         return _Done(execute(kind, payload, self.threads))
@@ -73,7 +73,7 @@ class _InlineBackend:
 
 
 def _init_worker(threads: int) -> None:
-    set_threads(threads)
+    configure_threads(threads)
 
 
 class _PoolBackend:
@@ -206,8 +206,8 @@ def run_experiment(
         backend: ``"local"`` (processes on this machine) or ``"ray"``.
         workers: local processes running stages at once (1: in this process).
         address: the Ray cluster's address (``"auto"``, ``"ray://host:10001"``); None starts a local Ray.
-        threads_per_worker: torch/MuJoCo threads per stage; default the machine's cores divided by the workers
-            (local) or 1 (Ray: each task reserves that many CPUs).
+        threads_per_worker: torch/MuJoCo threads per stage; default the cores this process may use divided by
+            the workers (local) or 1 (Ray: each task reserves that many CPUs).
         cache_dir: where datasets, models and evaluation folders go; default ``<out_dir>/cache``.
         progress: a progress bar over the stages.
         ray_init: extra keyword arguments of ``ray.init`` (e.g. ``{"num_cpus": 2}``, a ``runtime_env``).
@@ -215,8 +215,9 @@ def run_experiment(
     """
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
-    if not isinstance(workers, int) or workers < 1:
+    if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
         raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    check_threads(threads_per_worker, "threads_per_worker")
     log = log or (lambda _message: None)
     plan = expand(config, out_dir, cache_dir)
     plan.out_dir.mkdir(parents=True, exist_ok=True)
@@ -229,7 +230,7 @@ def run_experiment(
     if skipped:
         log(f"{config.name}: {skipped} of {len(plan.runs)} runs already finished, skipped")
     if threads_per_worker is None:
-        threads_per_worker = 1 if backend == "ray" else max(1, (os.cpu_count() or 1) // workers)
+        threads_per_worker = 1 if backend == "ray" else max(1, available_cores() // workers)
 
     # The stage graph of the runs still to do: job id -> (kind, payload, dependencies).
     jobs: dict[str, tuple[str, dict[str, Any], list[str]]] = {}

@@ -6,33 +6,25 @@ the grid. Heavy imports stay inside the functions: a fresh worker pays only for 
 from __future__ import annotations
 
 import json
-import os
 import time
 import traceback
 from pathlib import Path
 from typing import Any
 
+from mbrl_gym.common.threads import configure_threads
+
 STAGE_MARKER = "experiment_stage.json"
-
-
-def set_threads(threads: int) -> None:
-    """Limit torch (and BLAS/OpenMP, where not yet started) to ``threads`` threads in this process: workers
-    share the machine's cores, and torch's default of one thread per core would oversubscribe them."""
-    threads = max(1, int(threads))
-    for name in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
-        os.environ[name] = str(threads)
-    import torch
-
-    if torch.get_num_threads() != threads:
-        torch.set_num_threads(threads)
 
 
 def execute(kind: str, payload: dict[str, Any], threads: int) -> dict[str, Any]:
     """Run stage ``kind`` (``"dataset"``, ``"train"`` or ``"evaluate"``) on ``payload`` with ``threads`` torch
-    threads; returns ``{"ok": True, ...}`` or ``{"ok": False, "error": ..., "traceback": ...}``."""
+    threads; returns ``{"ok": True, ...}`` or ``{"ok": False, "error": ..., "traceback": ...}``.
+
+    Workers share the machine's cores, so each stage limits torch, OpenMP and BLAS to its share
+    (:func:`~mbrl_gym.common.threads.configure_threads`)."""
     started = time.perf_counter()
     try:
-        set_threads(threads)
+        configure_threads(threads)
         import mbrl_gym  # noqa: F401  (registers the environments in a fresh worker)
 
         stage = {"dataset": run_dataset, "train": run_train, "evaluate": run_evaluation}[kind]

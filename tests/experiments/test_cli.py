@@ -13,7 +13,7 @@ def test_list_and_unknown_name(capsys):
 
 def test_experiment_and_report_commands(quick_results, capsys):
     _, out, _ = quick_results
-    assert main(["experiment", "det-vs-sto", "--quick", "--out", str(out), "--no-progress"]) == 0
+    assert main(["experiment", "det-vs-sto", "--quick", "--out", str(out), "--no-progress", "--threads", "1"]) == 0
     printed = capsys.readouterr().out
     assert "0 runs finished, 3 already done" in printed and "| det |" in printed
     assert main(["report", str(out)]) == 0
