@@ -23,7 +23,6 @@ checks and so sees the stored types.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import json
 import math
 import numbers
@@ -114,11 +113,15 @@ class _Mismatch(Exception):
         return f"{self.where} must be {self.expected}, got {got}"
 
 
-@functools.cache
+_HINTS: dict[type, dict[str, Any]] = {}
+
+
 def _field_hints(cls: type) -> dict[str, Any]:
     """The resolved annotation of each init field (the modules use ``from __future__ import annotations``)."""
-    hints = typing.get_type_hints(cls)
-    return {f.name: hints[f.name] for f in dataclasses.fields(cls) if f.init}
+    if cls not in _HINTS:  # resolved once per class: get_type_hints evaluates every annotation string
+        hints = typing.get_type_hints(cls)
+        _HINTS[cls] = {f.name: hints[f.name] for f in dataclasses.fields(cls) if f.init}
+    return _HINTS[cls]
 
 
 def _check(value: Any, hint: Any, where: str) -> Any:
@@ -134,9 +137,9 @@ def _check(value: Any, hint: Any, where: str) -> Any:
             return value
         raise _Mismatch(where, f"one of {', '.join(map(repr, args))}", value)
     if origin is tuple:
-        return _check_tuple(value, args, where)
+        return _check_tuple(value, hint, where)
     if origin is dict:
-        return _check_dict(value, args, where)
+        return _check_dict(value, hint, where)
     if hint is bool:
         if isinstance(value, (bool, np.bool_)):
             return bool(value)
@@ -196,22 +199,23 @@ def _check_union(value: Any, args: tuple[Any, ...], where: str) -> Any:
     raise _Mismatch(where, expected, shown, show_type=all(m.show_type for m in mismatches))
 
 
-def _check_tuple(value: Any, args: tuple[Any, ...], where: str) -> tuple[Any, ...]:
+def _check_tuple(value: Any, hint: Any, where: str) -> tuple[Any, ...]:
+    args = typing.get_args(hint)
     if not (isinstance(value, (tuple, list)) or (isinstance(value, np.ndarray) and value.ndim == 1)):
-        raise _Mismatch(where, _describe(tuple[args]), value)
+        raise _Mismatch(where, _describe(hint), value)
     if len(args) == 2 and args[1] is Ellipsis:
         hints = [args[0]] * len(value)
     else:
         hints = list(args)
         if len(value) != len(hints):
-            raise _Mismatch(where, _describe(tuple[args]), value)
+            raise _Mismatch(where, _describe(hint), value)
     return tuple(_check(item, hint, f"{where}[{i}]") for i, (item, hint) in enumerate(zip(value, hints, strict=True)))
 
 
-def _check_dict(value: Any, args: tuple[Any, ...], where: str) -> dict[Any, Any]:
-    key_hint, value_hint = args if args else (Any, Any)
+def _check_dict(value: Any, hint: Any, where: str) -> dict[Any, Any]:
+    key_hint, value_hint = typing.get_args(hint) or (Any, Any)
     if not isinstance(value, dict):
-        raise _Mismatch(where, _describe(dict[key_hint, value_hint]), value)
+        raise _Mismatch(where, _describe(hint), value)
     # A new dict: the config keeps its own, whatever the caller does with theirs later.
     return {_check(k, key_hint, f"{where} key"): _check(v, value_hint, f"{where}[{k!r}]") for k, v in value.items()}
 
