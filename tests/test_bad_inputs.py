@@ -264,8 +264,8 @@ def test_every_computing_command_configures_its_threads_before_any_work(command,
 
 def test_evaluate_threads_reach_the_simulator_and_default_to_the_policy(tmp_path, monkeypatch):
     import mbrl_gym.evaluation.runner as runner_module
-    from mbrl_gym.common.threads import default_threads
 
+    monkeypatch.setattr(runner_module, "default_threads", lambda: 3)  # the policy's count, whatever this machine has
     seen = []
     original = runner_module.true_model_policy
 
@@ -278,7 +278,7 @@ def test_evaluate_threads_reach_the_simulator_and_default_to_the_policy(tmp_path
     assert main([*args, "--out", str(tmp_path / "a"), "--no-progress", "--threads", "1"]) == 0
     assert torch.get_num_threads() == 1
     assert main([*args, "--out", str(tmp_path / "b"), "--no-progress"]) == 0
-    assert seen == [1, default_threads()]
+    assert seen == [1, 3]
 
 
 def test_experiment_threads_go_to_each_worker(tmp_path, monkeypatch):
