@@ -3,7 +3,8 @@
 Each long job (the collection agent, model training, planning with a learned model, true-model rollouts) runs
 for a fixed time in a fresh process with 1 or 2 threads, either alone or beside a second copy of itself (a fair
 neighbour on a 2-core machine), and reports its throughput. ``--wait-policy`` repeats the 2-thread runs with
-``OMP_WAIT_POLICY`` set (``passive``: OpenMP threads sleep instead of spinning while they wait).
+``OMP_WAIT_POLICY`` set (``passive``: OpenMP threads sleep instead of spinning while they wait); the other rows
+leave it unset (libgomp's default, what a program gets that imports torch before mbrl_gym).
 
 Run:  .venv/bin/python benchmarks/thread_benchmark.py [--seconds 15] [--jobs sac train plan_learned plan_true]
           [--wait-policy passive] [--json out.json]
@@ -153,6 +154,10 @@ def _repeat(work: Callable[[], int], warmup_s: float, seconds: float) -> tuple[i
 
 
 def worker(job: str, threads: int, seconds: float, warmup_s: float) -> dict:
+    # torch first: then OpenMP's wait policy is the environment's (unset: libgomp's default), not the
+    # passive one ``import mbrl_gym`` would choose, so both variants can be measured.
+    import torch  # noqa: F401
+
     from mbrl_gym.common.threads import configure_threads
 
     configure_threads(threads)

@@ -4,8 +4,10 @@ Importing the package registers every dm_control suite task as ``mbrl_gym/<domai
 """
 
 from mbrl_gym._gl import choose_gl_backend
+from mbrl_gym.common.threads import prefer_passive_waits
 
 choose_gl_backend()
+prefer_passive_waits()  # before anything loads torch's OpenMP (see mbrl_gym.common.threads)
 
 from mbrl_gym.envs import DMCEnv, TaskSpec, get_task_spec, make_dmc_env, register_envs  # noqa: E402
 

@@ -1,8 +1,16 @@
 """How many threads a job uses: one policy for torch, OpenMP/BLAS and MuJoCo's rollout pool.
 
 Every long job (the collection agent, model training, planning with a learned model or the simulator) takes
-``n_threads``. ``None`` means :func:`default_threads`; see docs/benchmarks.md ("Threads") for the measurements
-behind it.
+``n_threads``; ``None`` means :func:`default_threads`. The policy, from the measurements in docs/benchmarks.md
+("Threads"):
+
+- Half the cores this process may use, at least one (``OMP_NUM_THREADS``, where set, wins). On a 2-core
+  machine a job on 2 threads is at most 1.5x faster alone than on 1, but beside a second busy job its OpenMP
+  threads spin waiting for each other and it runs 19-35x slower; on 1 thread two jobs side by side each keep
+  80-100% of their speed alone.
+- OpenMP threads sleep while they wait (``OMP_WAIT_POLICY=PASSIVE``, set by :func:`prefer_passive_waits` at
+  ``import mbrl_gym`` unless the user chose a policy or torch was imported first), so that a job given more
+  threads than it has free cores slows down by 1.1-1.5x instead of collapsing.
 """
 
 from __future__ import annotations
@@ -21,8 +29,25 @@ def available_cores() -> int:
 
 
 def default_threads() -> int:
-    """The thread count a job uses when none is given: all cores this process may use."""
-    return available_cores()
+    """The thread count a job uses when none is given: ``OMP_NUM_THREADS`` where it is set to a positive
+    integer, else half the cores this process may use (at least 1)."""
+    configured = os.environ.get("OMP_NUM_THREADS", "").strip()
+    if configured.isdigit() and int(configured) >= 1:
+        return int(configured)
+    return max(1, available_cores() // 2)
+
+
+def prefer_passive_waits() -> bool:
+    """Make OpenMP threads sleep rather than spin while they wait, where that can still take effect.
+
+    OpenMP reads ``OMP_WAIT_POLICY`` once, when torch loads it: this sets it to ``PASSIVE`` unless the user set
+    a policy or torch is already imported. Returns whether the policy in force is passive.
+    """
+    import sys
+
+    if "OMP_WAIT_POLICY" not in os.environ and "torch" not in sys.modules:
+        os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
+    return os.environ.get("OMP_WAIT_POLICY", "").upper() == "PASSIVE"
 
 
 def check_threads(n_threads: object, what: str = "n_threads") -> int | None:
@@ -50,4 +75,4 @@ def configure_threads(n_threads: int | None = None) -> int:
     return threads
 
 
-__all__ = ["available_cores", "default_threads", "check_threads", "configure_threads"]
+__all__ = ["available_cores", "default_threads", "prefer_passive_waits", "check_threads", "configure_threads"]

@@ -130,7 +130,8 @@ class DMCEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def episode_scores(self) -> dict[str, float]:
         """Normalised scores so far: sum of rewards x 1000 / episode steps (max 1000 at any step)."""
-        steps = self.max_episode_steps or max(1, self._elapsed_steps)
+        # Unbounded episodes (no time limit) normalise by the steps taken so far.
+        steps = max(1, self._elapsed_steps) if self.max_episode_steps is None else self.max_episode_steps
         scores = {"task_score": self._return_task * 1000.0 / steps}
         if self.spec_task.reward is not None:
             scores["dense_score"] = self._return_dense * 1000.0 / steps

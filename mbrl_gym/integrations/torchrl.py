@@ -196,7 +196,7 @@ class MPCPolicyModule(TensorDictModuleBase):
 
 
 def true_model_module(
-    env: EnvBase, config: PlannerConfig | None = None, seed: int | None = 0, n_threads: int = 2
+    env: EnvBase, config: PlannerConfig | None = None, seed: int | None = 0, n_threads: int | None = None
 ) -> MPCPolicyModule:
     """:class:`MPCPolicyModule` planning with the simulator of the Gymnasium env inside ``env``.
 
@@ -207,7 +207,7 @@ def true_model_module(
         env: a TorchRL env from :func:`make_torchrl_env` (one environment, not batched).
         config: planner settings; default the task's Table 1 preset.
         seed: seeds the planner's sampling.
-        n_threads: threads of the simulator's batched rollouts.
+        n_threads: threads of the simulator's batched rollouts (default: the thread policy).
     """
     return MPCPolicyModule(true_model_policy(gym_env_of(env), config, seed=seed, n_threads=n_threads))
 

@@ -118,7 +118,7 @@ class TrainingConfig(JsonConfig):
         """The multi-step horizon used at update ``update`` (0-based)."""
         if self.horizon_schedule == "constant" or self.multi_step_horizon == 1:
             return self.multi_step_horizon
-        span = self.schedule_steps or self.n_updates
+        span = self.n_updates if self.schedule_steps is None else self.schedule_steps
         return min(self.multi_step_horizon, 1 + int(update * self.multi_step_horizon / max(1, span)))
 
 

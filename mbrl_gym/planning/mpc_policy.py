@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 import warnings
 from collections import deque
@@ -99,8 +100,12 @@ class MPCPolicy:
             raise ValueError("MPCPolicy needs at least one dynamics")
         first = self.dynamics[0]
         self.config = config
+        if isinstance(control_dt, bool) or not isinstance(control_dt, (int, float)) or not control_dt > 0:
+            raise ValueError(f"control_dt must be a positive number of seconds, got {control_dt!r}")
+        if not math.isfinite(control_dt):
+            raise ValueError(f"control_dt must be a finite number of seconds, got {control_dt!r}")
         self.control_dt = float(control_dt)
-        replan_s = config.replan_interval_s or self.control_dt
+        replan_s = self.control_dt if config.replan_interval_s is None else config.replan_interval_s
         self.replan_every = max(1, round(replan_s / self.control_dt))
         if abs(self.replan_every * self.control_dt - replan_s) > 1e-6:
             raise ValueError(
@@ -297,14 +302,15 @@ def true_model_policy(
     env: gym.Env | Any,
     config: PlannerConfig | None = None,
     seed: int | None = 0,
-    n_threads: int = 2,
+    n_threads: int | None = None,
     tensorboard_log: str | None = None,
     terminal_value: TerminalValue | None = None,
 ) -> MPCPolicy:
     """An :class:`MPCPolicy` planning with the true simulator of ``env``: a Gymnasium env, or an
     SB3 ``DummyVecEnv`` / Gymnasium ``SyncVectorEnv`` of mbrl_gym envs (one simulator each).
 
-    ``config`` defaults to the paper's Table 1 preset of the env's task.
+    ``config`` defaults to the paper's Table 1 preset of the env's task; ``n_threads`` (the MuJoCo
+    pool of each simulator) to the thread policy of ``mbrl_gym.common.threads``.
     """
     from mbrl_gym.planning.config import planner_preset
     from mbrl_gym.planning.simulator import SimulatorDynamics
@@ -342,7 +348,8 @@ def learned_model_policy(
         config: planner settings; default the Table 1 preset of ``task``.
         task: the task whose reward is planned on; default the one the model was trained for.
         control_dt: the environment's control step in seconds; default the planner's replan
-            interval (the paper runs its environments at that step).
+            interval (the paper runs its environments at that step), or where the planner has
+            none (tasks without a Table 1 preset) the control step of the model's data.
         seed: seeds the planner's sampling and the stochastic model's noise.
         device: torch device of the model (default CPU).
     """
@@ -358,5 +365,6 @@ def learned_model_policy(
             raise ValueError("give the planner config or the task whose Table 1 preset to use")
         config = planner_preset(task or dynamics.task)
     if control_dt is None:  # only None: a 0 passed in must be refused, not replaced by the default
-        control_dt = config.replan_interval_s or dynamics.dt / dynamics.action_substeps
+        data_dt = dynamics.dt / dynamics.action_substeps
+        control_dt = data_dt if config.replan_interval_s is None else config.replan_interval_s
     return MPCPolicy(dynamics, config, control_dt, terminal_value, seed, tensorboard_log)

@@ -8,6 +8,7 @@ import mujoco.batch
 import numpy as np
 import torch
 
+from mbrl_gym.common.threads import check_threads, default_threads
 from mbrl_gym.envs.dmc_env import FULL_PHYSICS, DMCEnv
 from mbrl_gym.envs.observers import BatchedFields, observer_for
 from mbrl_gym.envs.task_spec import check_control_dt
@@ -40,12 +41,13 @@ class SimulatorDynamics(Dynamics):
     Args:
         env: the environment whose simulator is copied (wrappers are unwrapped).
         dt: seconds per rollout step, a multiple of the physics step; default the env's control step.
-        n_threads: threads of the MuJoCo pool.
+        n_threads: threads of the MuJoCo pool; default the thread policy
+            (``mbrl_gym.common.threads.default_threads``).
     """
 
     bound_to_env = True
 
-    def __init__(self, env: gym.Env, dt: float | None = None, n_threads: int = 2):
+    def __init__(self, env: gym.Env, dt: float | None = None, n_threads: int | None = None):
         base = env.unwrapped
         if not isinstance(base, DMCEnv):
             raise TypeError(f"SimulatorDynamics needs an mbrl_gym DMCEnv, got {type(base).__name__}")
@@ -71,7 +73,7 @@ class SimulatorDynamics(Dynamics):
         dt = base.control_dt if dt is None else dt
         self.n_substeps = check_control_dt(dt, spec.physics_dt, spec.name)
         self.dt = self.n_substeps * spec.physics_dt
-        self.n_threads = int(n_threads)
+        self.n_threads = check_threads(n_threads) or default_threads()
         self._batch: mujoco.batch.Batch | None = None
         self._fingerprint: bytes | None = None
         self._scratch = mujoco.MjData(base.model)

@@ -70,7 +70,10 @@ class LearnedModelEnv(gym.Env[np.ndarray, np.ndarray]):
         self.sample = sample and model.stochastic
         self.device = torch.device(device)
         self.dt = model.dt
-        self.max_episode_steps = max_episode_steps or spec.episode_steps(model.dt)
+        limit = max_episode_steps
+        if limit is not None and (isinstance(limit, bool) or not isinstance(limit, int) or limit < 1):
+            raise ValueError(f"max_episode_steps must be a positive integer or None, got {max_episode_steps!r}")
+        self.max_episode_steps = spec.episode_steps(model.dt) if max_episode_steps is None else max_episode_steps
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (spec.obs_dim,), np.float32)
         self.action_space = gym.spaces.Box(spec.action_low, spec.action_high, dtype=np.float32)
         self._obs: np.ndarray | None = None
