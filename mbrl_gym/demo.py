@@ -19,6 +19,7 @@ import numpy as np
 from mbrl_gym.common.config import JsonConfig
 from mbrl_gym.common.io import atomic_write_json
 from mbrl_gym.common.plotting import pyplot, save_figure
+from mbrl_gym.common.versions import library_versions, machine_record
 from mbrl_gym.envs.task_spec import parse_task_name
 
 
@@ -159,6 +160,9 @@ def run_demo(config: DemoConfig, out_dir: str | Path = "runs/demo", progress: bo
         "true": results["true"],
         "ratio_learned_to_true": results["learned"]["task_score"]["mean"] / results["true"]["task_score"]["mean"],
         "timings_s": timings,
+        # The scores are bit-for-bit those of another run only on the same versions, CPU kind and threads.
+        "versions": library_versions(),
+        "machine": machine_record(),
     }
     atomic_write_json(out / "summary.json", summary)
     _plot_scores(summary, out / "scores.png")

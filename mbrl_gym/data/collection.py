@@ -40,6 +40,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from mbrl_gym.common.device import resolve_device
 from mbrl_gym.common.io import atomic_write_bytes, atomic_write_json, make_out_dir
+from mbrl_gym.common.versions import library_versions, machine_record
 from mbrl_gym.data.agents import (
     algorithm_class,
     default_hyperparams,
@@ -52,7 +53,7 @@ from mbrl_gym.data.callbacks import training_return as _training_return
 from mbrl_gym.data.config import CollectConfig
 from mbrl_gym.data.episode import Episode
 from mbrl_gym.data.loader import split_episodes
-from mbrl_gym.data.minari_io import dataset_path, library_versions, replace_dir, write_dataset
+from mbrl_gym.data.minari_io import dataset_path, replace_dir, write_dataset
 from mbrl_gym.data.rollout import record_episode
 from mbrl_gym.data.schedule import check_snapshot_steps, snapshot_schedule
 from mbrl_gym.data.summary import format_summary, plot_summary, snapshot_summary
@@ -562,6 +563,7 @@ def _metadata(config: CollectConfig, plan: CollectionPlan, state: dict[str, Any]
             "snapshot_step": "[T+1] training timesteps of that snapshot",
         },
         "versions": library_versions(),
+        "machine": machine_record(),
         "collect_config": config.to_dict(),
     }
 

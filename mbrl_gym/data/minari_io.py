@@ -5,7 +5,6 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import platform
 import shutil
 import warnings
 from collections.abc import Iterable, Iterator
@@ -114,31 +113,6 @@ def replace_dir(src: Path, dst: Path) -> None:
     if dst.exists():
         shutil.rmtree(dst)
     os.replace(src, dst)
-
-
-def library_versions() -> dict[str, str]:
-    """Versions of what produced a dataset."""
-    import importlib.metadata as md
-
-    out = {"python": platform.python_version()}
-    for dist in (
-        "mbrl-gym",
-        "stable-baselines3",
-        "sb3-contrib",
-        "torch",
-        "gymnasium",
-        "mujoco",
-        "dm-control",
-        "shimmy",
-        "minari",
-        "numpy",
-        "h5py",
-    ):
-        try:
-            out[dist] = md.version(dist)
-        except md.PackageNotFoundError:
-            out[dist] = "not installed"
-    return out
 
 
 def _json_default(value: Any) -> Any:

@@ -5,7 +5,6 @@ from __future__ import annotations
 import csv
 import io
 import json
-import platform
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -18,6 +17,7 @@ from mbrl_gym.common.device import resolve_device
 from mbrl_gym.common.io import atomic_write_json, atomic_write_text, make_out_dir
 from mbrl_gym.common.plotting import pyplot, save_figure
 from mbrl_gym.common.threads import check_threads, default_threads
+from mbrl_gym.common.versions import library_versions, machine_record
 from mbrl_gym.envs.task_spec import env_id, parse_task_name
 from mbrl_gym.evaluation.episodes import EpisodeResult, run_episode, summarize
 from mbrl_gym.planning.config import PlannerConfig, planner_preset
@@ -66,23 +66,6 @@ class EvaluationConfig(JsonConfig):
                 raise ValueError(f"EvaluationConfig.{name} must be a positive number of seconds or None, got {value!r}")
         if self.n_threads is not None and self.n_threads < 1:
             raise ValueError(f"EvaluationConfig.n_threads must be >= 1, got {self.n_threads}")
-
-
-def _versions() -> dict[str, str]:
-    import dm_control
-    import mujoco
-    import torch
-
-    import mbrl_gym
-
-    return {
-        "mbrl_gym": mbrl_gym.__version__,
-        "mujoco": mujoco.__version__,
-        "dm_control": getattr(dm_control, "__version__", "unknown"),
-        "torch": torch.__version__,
-        "gymnasium": gym.__version__,
-        "python": platform.python_version(),
-    }
 
 
 def evaluate(
@@ -216,7 +199,7 @@ def _claim_folder(out: Path, record: dict[str, Any]) -> dict[int, EpisodeResult]
                 f"{out} holds {len(finished)} finished episode(s) of an evaluation with another config "
                 f"({'; '.join(changed)}); use a new --out folder or delete this one"
             )
-    atomic_write_json(config_path, {**record, "versions": _versions()})
+    atomic_write_json(config_path, {**record, "versions": library_versions(), "machine": machine_record()})
     return {r.seed: r for r in finished}
 
 
@@ -224,6 +207,7 @@ def _comparable(record: dict[str, Any]) -> dict[str, Any]:
     """The record as JSON values, without what a rerun may change."""
     plain = json.loads(json.dumps(record))
     plain.pop("versions", None)
+    plain.pop("machine", None)
     for name in _NOT_COMPARED:
         plain.get("evaluation", {}).pop(name, None)
     return plain

@@ -13,33 +13,18 @@ import dataclasses
 import datetime
 import json
 import multiprocessing
-import platform
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from mbrl_gym.common.io import atomic_write_json
 from mbrl_gym.common.threads import available_cores, check_threads, configure_threads
+from mbrl_gym.common.versions import library_versions, machine_record
 from mbrl_gym.experiments.config import ExperimentConfig
 from mbrl_gym.experiments.plan import Plan, RunSpec, expand
 from mbrl_gym.experiments.stages import execute
 
 BACKENDS = ("local", "ray")
-
-
-def versions() -> dict[str, str]:
-    """Versions of what produced a result."""
-    import mujoco
-    import torch
-
-    import mbrl_gym
-
-    return {
-        "mbrl_gym": mbrl_gym.__version__,
-        "torch": torch.__version__,
-        "mujoco": mujoco.__version__,
-        "python": platform.python_version(),
-    }
 
 
 # -- backends: submit(kind, payload) -> handle; wait(handles) -> finished handles; result(handle) -> dict
@@ -223,7 +208,12 @@ def run_experiment(
     plan.out_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_json(
         plan.out_dir / "experiment.json",
-        {"experiment": config.to_dict(), "run_ids": [r.run_id for r in plan.runs], "versions": versions()},
+        {
+            "experiment": config.to_dict(),
+            "run_ids": [r.run_id for r in plan.runs],
+            "versions": library_versions(),
+            "machine": machine_record(),
+        },
     )
     todo = [r for r in plan.runs if not _finished(plan, r)]
     skipped = len(plan.runs) - len(todo)
@@ -332,7 +322,8 @@ def _settle(
         "seed": run.seed,
         "config": _run_record(plan, run),
         "finished_at": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-        "versions": versions(),
+        "versions": library_versions(),
+        "machine": machine_record(),
     }
     if not outcome["ok"]:
         failed.append(run.run_id)

@@ -20,7 +20,7 @@ def test_quick_run_writes_one_json_per_run(quick_results):
         assert record["status"] == "done" and record["config"]["evaluation"]["time_limit_s"] == 0.2
         assert record["config"]["planner"]["n_particles"] == 8
         assert len(record["metrics"]["episodes"]) == 1 and record["metrics"]["episodes"][0]["steps"] == 20
-        assert set(record["versions"]) == {"mbrl_gym", "torch", "mujoco", "python"}
+        assert {"mbrl-gym", "torch", "mujoco", "python"} <= set(record["versions"]) and record["machine"]["cores"] >= 1
         assert record["timings"]["evaluate_s"] > 0
     det = results["cartpole-swingup__det__s0"]
     assert det["config"]["train"]["training"]["n_updates"] == 20
