@@ -9,6 +9,7 @@ Tensors carry the member axis first: ``[E, B, ...]``.
 from __future__ import annotations
 
 import math
+from typing import cast
 
 import torch
 from torch import nn
@@ -52,6 +53,9 @@ def balanced_chunks(n_members: int, n_rows: int, device: torch.device) -> int:
 class Standardizer(nn.Module):
     """Mean and standard deviation of a quantity, stored with the model (buffers)."""
 
+    mean: torch.Tensor
+    std: torch.Tensor
+
     def __init__(self, size: int):
         super().__init__()
         self.register_buffer("mean", torch.zeros(size))
@@ -91,6 +95,9 @@ class DynamicsEnsemble(nn.Module):
     (``obs_var``, the diagonal variance; ``obs_chol``, the Cholesky factor of the covariance,
     for input noise) are buffers, set from training data by :meth:`fit_statistics`.
     """
+
+    obs_var: torch.Tensor  # buffers: the data's per-dimension variance and its covariance's Cholesky factor
+    obs_chol: torch.Tensor
 
     def __init__(self, config: ModelConfig, obs_dim: int, action_dim: int):
         super().__init__()
@@ -194,7 +201,8 @@ class DynamicsEnsemble(nn.Module):
         - the batch is cut into ``s`` chunks so the ``E * s`` matmuls of a ``bmm`` share out
           evenly over the threads (5 members on 2 threads leave one idle 1/6 of the time).
         """
-        n_obs, first = self.obs_dim, self.hidden[0]
+        hidden_layers = cast(list[EnsembleLinear], list(self.hidden))  # a ModuleList iterates as plain Modules
+        n_obs, first = self.obs_dim, hidden_layers[0]
         n_members, n_seq, n_steps = obs.shape[0], obs.shape[1], actions.shape[-2]
         chunks = balanced_chunks(n_members, n_seq, obs.device)
         in_scale = 1 / torch.cat([self.obs_norm.std, self.action_norm.std])
@@ -210,7 +218,7 @@ class DynamicsEnsemble(nn.Module):
         head_b[..., :n_obs] = (head_b[..., :n_obs] * self.target_norm.std + self.target_norm.mean) * self.dt
         head_w, head_b = head_w.transpose(1, 2), head_b.transpose(1, 2)
         noise_scale = (self.dt * self.target_norm.std)[:, None]  # [O, 1]
-        layers = [(w_in, b_in), *((layer.weight, layer.bias) for layer in self.hidden[1:]), (head_w, head_b)]
+        layers = [(w_in, b_in), *((layer.weight, layer.bias) for layer in hidden_layers[1:]), (head_w, head_b)]
         # Member e's weights serve its chunks e * s ... e * s + s - 1.
         layers = [(w.repeat_interleave(chunks, 0), b.repeat_interleave(chunks, 0)) for w, b in layers]
         (w_in, b_in), hidden, (head_w, head_b) = layers[0], layers[1:-1], layers[-1]
