@@ -25,7 +25,7 @@ from mbrl_gym.envs.task_spec import parse_task_name
 
 @dataclass(frozen=True)
 class DemoConfig(JsonConfig):
-    """Sizes of the demo's stages (defaults: about 10 minutes on 2 CPU cores).
+    """Sizes of the demo's stages (defaults: 10-30 minutes on 2 CPU cores, docs/results.md).
 
     Attributes:
         task: the task.
