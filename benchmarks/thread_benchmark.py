@@ -57,14 +57,13 @@ def _sac(threads: int, warmup_s: float, seconds: float) -> tuple[int, float]:
     return agent.num_timesteps - window.first_step, window.elapsed
 
 
-def _updates_of_training(threads: int) -> Callable[[], int]:
-    """Table 1's cartpole ensemble (5 x [128, 128], batch 256, H = 20): one call = one Adam update."""
+def _cartpole_ensemble():
+    """Table 1's cartpole deterministic ensemble (untrained; statistics of synthetic data), its task and training."""
     import torch
 
     from mbrl_gym.envs import get_task_spec
     from mbrl_gym.models import DynamicsEnsemble
     from mbrl_gym.models.config import model_preset
-    from mbrl_gym.models.losses import multi_step_loss
 
     spec = get_task_spec(TASK)
     config, training = model_preset(TASK, "deterministic")
@@ -73,10 +72,20 @@ def _updates_of_training(threads: int) -> Callable[[], int]:
     obs = torch.randn(4096, spec.obs_dim)
     actions = torch.rand(4096, spec.action_dim) * 2 - 1
     model.fit_statistics(obs, actions, obs + 0.01 * torch.randn(4096, spec.obs_dim))
+    return model, spec, training
+
+
+def _updates_of_training(threads: int) -> Callable[[], int]:
+    """Table 1's cartpole ensemble (5 x [128, 128], batch 256, H = 20): one call = one Adam update."""
+    import torch
+
+    from mbrl_gym.models.losses import multi_step_loss
+
+    model, spec, training = _cartpole_ensemble()
     optimizer = torch.optim.Adam(model.parameters(), lr=training.learning_rate)
     horizon, batch = training.multi_step_horizon, training.batch_size
-    windows = torch.randn(config.n_members, batch, horizon + 1, spec.obs_dim)
-    window_actions = torch.rand(config.n_members, batch, horizon, spec.action_dim) * 2 - 1
+    windows = torch.randn(model.n_members, batch, horizon + 1, spec.obs_dim)
+    window_actions = torch.rand(model.n_members, batch, horizon, spec.action_dim) * 2 - 1
 
     def update() -> int:
         loss = multi_step_loss(model, windows, window_actions, horizon)
@@ -91,19 +100,10 @@ def _updates_of_training(threads: int) -> Callable[[], int]:
 def _replans_of_learned_planning(threads: int) -> Callable[[], int]:
     """Table 1's cartpole planner (200 particles x 5 members x 125 steps) on the ensemble: one call = one replan."""
     import numpy as np
-    import torch
 
-    from mbrl_gym.envs import get_task_spec
-    from mbrl_gym.models import DynamicsEnsemble
-    from mbrl_gym.models.config import model_preset
     from mbrl_gym.planning import CEMPlanner, LearnedDynamics, planner_preset
 
-    spec = get_task_spec(TASK)
-    config, _ = model_preset(TASK, "deterministic")
-    torch.manual_seed(0)
-    model = DynamicsEnsemble(config, spec.obs_dim, spec.action_dim)
-    obs = torch.randn(2000, spec.obs_dim)
-    model.fit_statistics(obs, torch.rand(2000, spec.action_dim) * 2 - 1, obs + 0.01 * torch.randn(2000, spec.obs_dim))
+    model, spec, _ = _cartpole_ensemble()
     dynamics = LearnedDynamics(model.eval(), spec.reward, spec.action_low, spec.action_high)
     planner = CEMPlanner(dynamics, planner_preset(TASK), seed=0)
     start = dynamics.start_state(np.array([0.0, -1.0, 0.0, 0.0, 0.0], np.float32))
