@@ -60,8 +60,7 @@ class DemoConfig(JsonConfig):
             raise ValueError(f"DemoConfig.eval_episodes must be >= 1, got {self.eval_episodes}")
         if self.multi_step_horizon is not None and self.multi_step_horizon < 1:
             raise ValueError(f"DemoConfig.multi_step_horizon must be >= 1 or None, got {self.multi_step_horizon}")
-        if self.episode_s is not None and not self.episode_s > 0:
-            raise ValueError(f"DemoConfig.episode_s must be a positive number of seconds or None, got {self.episode_s}")
+        self._require_positive_seconds("episode_s")
         if self.seed < 0:
             raise ValueError(f"DemoConfig.seed must be >= 0, got {self.seed}")
 

@@ -63,6 +63,19 @@ class JsonConfig:
         Runs after the type checks, on the stored values. Subclasses override it; the base checks nothing more.
         """
 
+    def _require_positive_seconds(self, *names: str) -> None:
+        """For ``_validate``: each named field is a positive number of seconds (or None, where it may be)."""
+        hints = _field_hints(type(self))
+        for name in names:
+            value = getattr(self, name)
+            if value is None or value > 0:
+                continue
+            optional = type(None) in typing.get_args(hints[name])
+            raise ValueError(
+                f"{type(self).__name__}.{name} must be a positive number of seconds{' or None' if optional else ''}, "
+                f"got {value!r}"
+            )
+
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 

@@ -85,10 +85,7 @@ class CollectConfig(JsonConfig):
             )
         if self.seed < 0:
             raise ValueError(f"CollectConfig.seed must be >= 0, got {self.seed}")
-        for name in ("control_dt", "time_limit_s"):
-            value = getattr(self, name)
-            if value is not None and not value > 0:
-                raise ValueError(f"CollectConfig.{name} must be a positive number of seconds or None, got {value!r}")
+        self._require_positive_seconds("control_dt", "time_limit_s")
         if self.snapshot_steps is not None:
             if len(self.snapshot_steps) != self.n_snapshots:
                 raise ValueError(

@@ -60,10 +60,7 @@ class EvaluationConfig(JsonConfig):
             raise ValueError(f"EvaluationConfig.episodes must be >= 1, got {self.episodes}")
         if self.seed < 0:
             raise ValueError(f"EvaluationConfig.seed must be >= 0, got {self.seed}")
-        for name in ("control_dt", "time_limit_s"):
-            value = getattr(self, name)
-            if value is not None and not value > 0:
-                raise ValueError(f"EvaluationConfig.{name} must be a positive number of seconds or None, got {value!r}")
+        self._require_positive_seconds("control_dt", "time_limit_s")
         if self.n_threads is not None and self.n_threads < 1:
             raise ValueError(f"EvaluationConfig.n_threads must be >= 1, got {self.n_threads}")
 

@@ -41,10 +41,7 @@ class PlannerConfig(JsonConfig):
     dynamics_dt: float | None = None
 
     def _validate(self) -> None:
-        for name in ("horizon_s", "point_dt", "replan_interval_s", "dynamics_dt"):
-            value = getattr(self, name)
-            if value is not None and not value > 0:
-                raise ValueError(f"PlannerConfig.{name} must be a positive number of seconds, got {value!r}")
+        self._require_positive_seconds("horizon_s", "point_dt", "replan_interval_s", "dynamics_dt")
         if self.n_particles < 2:
             raise ValueError(f"PlannerConfig.n_particles must be >= 2, got {self.n_particles}")
         if self.n_iterations < 1:
