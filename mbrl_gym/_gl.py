@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import ctypes.util
 import os
+import weakref
 from typing import Any
 
 INSTALL_HINT = (
@@ -50,28 +51,36 @@ def allow_headless(physics: Any) -> Any:
     Where no context can be made, ``physics.contexts`` is None instead of an error (tasks that
     upload to a renderer "if there is one" then skip it) and ``physics.render`` raises the install
     hint. Where a backend works nothing changes.
+
+    The replacements hold ``physics`` weakly and call the class's own methods: a closure over the
+    physics stored on the physics is a reference cycle, and a GL context left to the cyclic garbage
+    collector is freed after its render thread has been told to exit, so its ``__del__`` waits for
+    that thread forever (a hang seen with OSMesa, on the next environment built in the process).
     """
-    make_contexts = physics._make_rendering_contexts
+    physics_class = type(physics)
+    physics_ref = weakref.ref(physics)
 
     def make_contexts_or_none() -> None:
-        if getattr(physics, "_render_error", None) is not None:
+        physics = physics_ref()
+        if physics is None or getattr(physics, "_render_error", None) is not None:
             return  # tried and failed before: retrying would leak a half-made context each time
         if rendering_disabled():
             physics._render_error = RuntimeError(f"rendering is disabled (MUJOCO_GL={os.environ.get('MUJOCO_GL')})")
             return
         try:
-            make_contexts()
+            physics_class._make_rendering_contexts(physics)
         except Exception as error:  # a backend named but not usable (library missing, no display, ...)
             physics._render_error = error
 
-    render = physics.render
-
     def render_or_explain(*args: Any, **kwargs: Any) -> Any:
+        physics = physics_ref()
+        if physics is None:
+            raise RuntimeError("this physics has been freed")
         physics.contexts  # noqa: B018  (makes the contexts, or records why it cannot)
         error = render_unavailable_error(physics)
         if error is not None:
             raise error
-        return render(*args, **kwargs)
+        return physics_class.render(physics, *args, **kwargs)
 
     physics._render_error = None
     physics._make_rendering_contexts = make_contexts_or_none
