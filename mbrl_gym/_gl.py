@@ -8,8 +8,8 @@ works and ``render()`` fails with a message that says what to install.
 Some tasks touch the renderer outside ``render()``: quadruped ``escape`` reads ``physics.contexts``
 in ``initialize_episode`` to upload its new terrain to a rendering context if one can exist. With
 rendering disabled (by us or by the user's ``MUJOCO_GL``), or a backend whose library is missing,
-that read raises and the task cannot even reset. :func:`allow_headless` makes a physics report "no
-contexts" instead, and remembers why, so :func:`render_unavailable_error` can say it at ``render()``.
+that read raises and the task cannot even reset. ``allow_headless`` makes a physics report "no
+contexts" instead, and remembers why, so ``render_unavailable_error`` can say it at ``render()``.
 """
 
 from __future__ import annotations

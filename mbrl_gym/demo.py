@@ -1,6 +1,6 @@
 """The whole pipeline on a small default: data -> model -> planning with it and with the simulator.
 
-``mbrl-gym demo`` (and ``make demo``) runs :func:`run_demo`: collect a small multi-snapshot SAC
+``mbrl-gym demo`` (and ``make demo``) runs ``run_demo``: collect a small multi-snapshot SAC
 dataset on cartpole-swingup, train a small deterministic ensemble with the multi-step loss, plan
 with it and with the true model, and print a side-by-side table. Every stage writes into its own
 folder under ``out_dir`` and resumes there, so a second run only prints the table.

@@ -101,6 +101,18 @@ def test_skip_markers_are_rare():
     assert skipped <= max(3, total // 5), f"{skipped} of {total} python blocks are skipped"
 
 
+def test_docstrings_use_no_sphinx_roles():
+    """The API pages render docstrings as Markdown (Google style), where ``:class:`X``` shows as literal text."""
+    role = re.compile(r":(?:class|func|meth|attr|mod|data|exc|obj|ref):`")
+    found = [
+        f"{path.relative_to(ROOT)}:{number}"
+        for path in sorted((ROOT / "mbrl_gym").rglob("*.py"))
+        for number, line in enumerate(path.read_text().splitlines(), 1)
+        if role.search(line)
+    ]
+    assert not found, f"Sphinx roles in docstrings (write ``Name`` instead): {found}"
+
+
 # -- the command line -----------------------------------------------------------------------------------
 
 

@@ -1,7 +1,7 @@
 """Array math written once for NumPy arrays and torch tensors.
 
 Rewards are evaluated by the environment on NumPy observations and by the planner on batched torch
-tensors. Writing each formula against the namespace returned by :func:`namespace` keeps one copy of
+tensors. Writing each formula against the namespace returned by ``namespace`` keeps one copy of
 every formula, so the two can never drift apart.
 """
 

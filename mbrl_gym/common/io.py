@@ -46,7 +46,7 @@ def check_out_dir(path: str | Path, what: str = "output folder") -> Path:
 
 
 def make_out_dir(path: str | Path, what: str = "output folder") -> Path:
-    """Create ``path`` (and its parents) for a job's outputs, with :func:`check_out_dir`'s one-line errors
+    """Create ``path`` (and its parents) for a job's outputs, with ``check_out_dir``'s one-line errors
     instead of a traceback where it cannot be.
 
     Returns:

@@ -1,14 +1,14 @@
 """How many threads a job uses: one policy for torch, OpenMP/BLAS and MuJoCo's rollout pool.
 
 Every long job (the collection agent, model training, planning with a learned model or the simulator) takes
-``n_threads``; ``None`` means :func:`default_threads`. The policy, from the measurements in docs/benchmarks.md
+``n_threads``; ``None`` means ``default_threads``. The policy, from the measurements in docs/benchmarks.md
 ("Threads"):
 
 - Half the cores this process may use, at least one (``OMP_NUM_THREADS``, where set, wins). On a 2-core
   machine a job on 2 threads is at most 1.5x faster alone than on 1, but beside a second busy job its OpenMP
   threads spin waiting for each other and it runs 19-35x slower; on 1 thread two jobs side by side each keep
   80-100% of their speed alone.
-- OpenMP threads sleep while they wait (``OMP_WAIT_POLICY=PASSIVE``, set by :func:`prefer_passive_waits` at
+- OpenMP threads sleep while they wait (``OMP_WAIT_POLICY=PASSIVE``, set by ``prefer_passive_waits`` at
   ``import mbrl_gym`` unless the user chose a policy or torch was imported first), so that a job given more
   threads than it has free cores slows down by 1.1-1.5x instead of collapsing.
 """
@@ -60,7 +60,7 @@ def check_threads(n_threads: object, what: str = "n_threads") -> int | None:
 
 
 def configure_threads(n_threads: int | None = None) -> int:
-    """Limit this process to ``n_threads`` compute threads (default :func:`default_threads`); returns the count.
+    """Limit this process to ``n_threads`` compute threads (default ``default_threads``); returns the count.
 
     Sets torch's intra-op threads and, for libraries that have not started their pools yet, the OpenMP/BLAS
     environment variables. MuJoCo's pool takes the count from the job (``SimulatorDynamics(n_threads=...)``).

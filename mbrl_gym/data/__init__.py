@@ -1,9 +1,9 @@
 """The multi-snapshot dataset: SB3 callbacks, collection into Minari, and a loader for model training.
 
-- :class:`SnapshotCallback`, :class:`TransitionLogger`: SB3 callbacks (policy snapshots; every transition).
-- :func:`collect` with a :class:`CollectConfig`: train, snapshot, roll out, write one Minari dataset
+- ``SnapshotCallback``, ``TransitionLogger``: SB3 callbacks (policy snapshots; every transition).
+- ``collect`` with a ``CollectConfig``: train, snapshot, roll out, write one Minari dataset
   (``mbrl-gym collect``), resumable.
-- :func:`load_episodes` -> :class:`EpisodeDataset`: split, filter by snapshot, transitions and
+- ``load_episodes`` -> ``EpisodeDataset``: split, filter by snapshot, transitions and
   sub-trajectory windows, optionally subsampled to a coarser model step.
 """
 

@@ -156,7 +156,7 @@ class TransitionLogger(BaseCallback):
     environment (clipped/unscaled to its bounds), the reward, the next observation (the true terminal
     observation at episode ends, not the automatic reset's), terminated/truncated, and the values of
     ``info_keys`` found in the step's info. Simulator states are recorded where the environments carry
-    ``info["state"]`` (wrap them in :class:`~mbrl_gym.data.wrappers.RecordSimState`).
+    ``info["state"]`` (wrap them in ``RecordSimState``).
 
     Observations and rewards are what the VecEnv returns: normalised if it is a ``VecNormalize``, and
     rewards rounded to float32 by SB3's VecEnvs (the info entries keep the env's float64 values).
@@ -269,11 +269,11 @@ class TransitionLogger(BaseCallback):
         self._steps.clear()
 
     def episodes(self, include_unfinished: bool = False) -> list[Episode]:
-        """The recorded transitions as episodes, in the order they started (see :func:`episodes_from_transitions`)."""
+        """The recorded transitions as episodes, in the order they started (see ``episodes_from_transitions``)."""
         return episodes_from_transitions(self.transitions(), include_unfinished)
 
     def save_npz(self, path: str | Path) -> None:
-        """Write :meth:`transitions` to an ``.npz`` (atomically)."""
+        """Write ``transitions`` to an ``.npz`` (atomically)."""
         buffer = io.BytesIO()
         np.savez(buffer, **self.transitions())
         atomic_write_bytes(path, buffer.getvalue())
@@ -322,7 +322,7 @@ class TqdmProgress(BaseCallback):
 
 
 def episodes_from_transitions(data: dict[str, np.ndarray], include_unfinished: bool = False) -> list[Episode]:
-    """Regroup :meth:`TransitionLogger.transitions` output into episodes, in the order they started.
+    """Regroup ``TransitionLogger.transitions`` output into episodes, in the order they started.
 
     Args:
         data: the transitions (with ``episode`` and ``env`` columns).

@@ -171,7 +171,7 @@ def collect(
 ) -> CollectResult:
     """Run (or resume) a collection into ``out_dir`` and return where its dataset is.
 
-    The config is checked in full (:func:`plan_collection`) before ``out_dir`` is created, so a refused
+    The config is checked in full (``plan_collection``) before ``out_dir`` is created, so a refused
     one leaves nothing behind; an ``out_dir`` that is a file or may not be written is refused too.
 
     Args:

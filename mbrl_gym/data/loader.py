@@ -98,7 +98,7 @@ def split_episodes(
 
 
 class EpisodeDataset(Sequence[Episode]):
-    """Episodes in memory, with the dataset's :class:`DatasetInfo` and its stored split.
+    """Episodes in memory, with the dataset's ``DatasetInfo`` and its stored split.
 
     Args:
         episodes: the episodes (their ``id`` is their index in the Minari dataset).
@@ -173,7 +173,7 @@ class EpisodeDataset(Sequence[Episode]):
         """``(train, test)`` by episode.
 
         Without arguments: the split stored with the dataset (mbrl_gym's collections store one), else a
-        seeded 80/20 split stratified by snapshot (:func:`split_episodes`, seed 0). With arguments: that
+        seeded 80/20 split stratified by snapshot (``split_episodes``, seed 0). With arguments: that
         split computed afresh. Subsets (filters) keep each episode's side.
         """
         stored = self.stored_split
@@ -202,13 +202,13 @@ class EpisodeDataset(Sequence[Episode]):
         Args:
             horizon: H, model steps per window (a multi-step loss's horizon; H = 1 gives transitions).
             subsample: k, control steps per model step: observations every k-th step, actions as
-                ``[k, action_dim]`` blocks (see :mod:`mbrl_gym.data.windows`).
+                ``[k, action_dim]`` blocks (see ``mbrl_gym.data.windows``).
             stride: model steps between consecutive window starts within an episode.
         """
         return WindowSet(self.episodes, horizon, subsample, stride)
 
     def transitions(self, subsample: int = 1) -> Transitions:
-        """Every model step of every episode as one transition (``subsample`` as in :meth:`windows`)."""
+        """Every model step of every episode as one transition (``subsample`` as in ``windows``)."""
         return windows_to_transitions(self.windows(1, subsample).all())
 
     def model_dt(self, subsample: int = 1) -> float | None:
@@ -231,7 +231,7 @@ class EpisodeDataset(Sequence[Episode]):
 
         Args:
             target: a Gymnasium env (an mbrl_gym one also gives its task and control step), a
-                :class:`~mbrl_gym.envs.TaskSpec` or a task name; fills the arguments below.
+                ``TaskSpec`` or a task name; fills the arguments below.
             task: the task the data must come from.
             obs_dim, action_dim: the sizes a model or env expects.
             control_dt: the step (s) of the env or model; it must be a whole multiple of the data's.
@@ -337,7 +337,7 @@ def load_episodes(
 
 
 def open_minari(source: Any):
-    """``(MinariDataset, folder)`` for any ``source`` :func:`load_episodes` takes, with clear errors."""
+    """``(MinariDataset, folder)`` for any ``source`` ``load_episodes`` takes, with clear errors."""
     from minari.dataset.minari_dataset import MinariDataset
 
     if isinstance(source, MinariDataset):

@@ -42,7 +42,7 @@ def record_episode(
             agents such as TD3 whose policy is deterministic); the sum is clipped to the bounds.
 
     Returns:
-        The :class:`Episode`; ``infos`` also holds every per-step float entry of the env's info
+        The ``Episode``; ``infos`` also holds every per-step float entry of the env's info
         (``task_reward``, ``dense_reward``), ``metadata`` the final ``score``/``task_score``/``dense_score``
         where the env reports them, and ``wall_s``.
     """

@@ -30,7 +30,7 @@ def snapshot_summary(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
 
 
 def format_summary(summary: Sequence[dict[str, Any]], title: str) -> str:
-    """A plain-text table of :func:`snapshot_summary`."""
+    """A plain-text table of ``snapshot_summary``."""
     lines = [
         title,
         f"{'snapshot':>8s} {'timestep':>9s} {'episodes':>8s} {'mean':>7s} {'p20':>7s} {'p80':>7s} {'max':>7s}"

@@ -2,7 +2,7 @@
 
 TorchRL 0.14.1's ``MinariExperienceReplay(..., load_from_local_minari=True)`` reads our datasets' structure
 correctly but returns zeros: it fills a TensorDict and then calls ``memmap_like``, which makes an empty
-memory-mapped copy. :func:`replay_buffer` gives the same rows, filled, until that is fixed upstream.
+memory-mapped copy. ``replay_buffer`` gives the same rows, filled, until that is fixed upstream.
 """
 
 from __future__ import annotations
@@ -76,7 +76,7 @@ def to_tensordict(episodes: Sequence[Episode]):
 
 
 def replay_buffer(episodes: Sequence[Episode], batch_size: int | None = None, **kwargs: Any):
-    """A TorchRL ``TensorDictReplayBuffer`` over :func:`to_tensordict` (kwargs: ``sampler``, ``transform``...).
+    """A TorchRL ``TensorDictReplayBuffer`` over ``to_tensordict`` (kwargs: ``sampler``, ``transform``...).
 
     ``batch_size`` is the default of ``sample()``; None when every caller says how many it wants
     (``mbrl_gym.integrations.torchrl.ReplayBufferSampler`` does). For multi-step windows pass

@@ -110,7 +110,7 @@ class Transitions:
 class WindowSet:
     """Every sub-trajectory of ``horizon`` model steps of some episodes, gathered on demand.
 
-    The episodes are concatenated once; :meth:`get` and :meth:`sample` gather windows by index, so the
+    The episodes are concatenated once; ``get`` and ``sample`` gather windows by index, so the
     set itself costs one copy of the data however many windows overlap.
 
     Args:

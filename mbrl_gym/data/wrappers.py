@@ -43,7 +43,7 @@ class EpisodeSeeds(gym.Wrapper):
 class RecordSimState(gym.Wrapper):
     """Adds ``info["state"]``, the simulator state after ``reset`` and after each ``step``.
 
-    The state is ``env.unwrapped.get_state()`` (for :class:`~mbrl_gym.envs.DMCEnv`: the full MuJoCo
+    The state is ``env.unwrapped.get_state()`` (for ``DMCEnv``: the full MuJoCo
     physics state and the solver warm start, float64). It rides in ``info``, so it survives SB3's
     automatic resets: the terminal step's info still holds the terminal state.
     """

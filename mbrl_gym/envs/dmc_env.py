@@ -182,13 +182,13 @@ class DMCEnv(gym.Env[np.ndarray, np.ndarray]):
 
     @property
     def state_size(self) -> int:
-        """Length of :meth:`get_state`: the full physics state plus the solver warm start (nv)."""
+        """Length of ``get_state``: the full physics state plus the solver warm start (nv)."""
         return mujoco.mj_stateSize(self.model, FULL_PHYSICS) + self.model.nv
 
     def get_state(self) -> np.ndarray:
         """The simulator state as one float64 vector: ``mjSTATE_FULLPHYSICS`` then ``qacc_warmstart``.
 
-        Restoring it with :meth:`set_state` makes the next steps bit-identical to continuing
+        Restoring it with ``set_state`` makes the next steps bit-identical to continuing
         from here (the warm start seeds MuJoCo's constraint solver).
         """
         model, data = self.model, self.data
@@ -205,7 +205,7 @@ class DMCEnv(gym.Env[np.ndarray, np.ndarray]):
         return state[..., :n_full], state[..., n_full:]
 
     def set_state(self, state: np.ndarray) -> np.ndarray:
-        """Restore a :meth:`get_state` vector; returns the observation there (float32)."""
+        """Restore a ``get_state`` vector; returns the observation there (float32)."""
         full, warmstart = self.split_state(state)
         if full.ndim != 1:
             raise ValueError(f"set_state takes one state of shape ({self.state_size},), got {np.shape(state)}")
@@ -260,7 +260,7 @@ def _check_time_limit(time_limit_s: Any, control_dt: float) -> None:
 
 
 def make_dmc_env(name: str, **kwargs: Any) -> DMCEnv:
-    """A :class:`DMCEnv` for ``cartpole-swingup`` or ``mbrl_gym/cartpole-swingup-v0`` (no wrappers)."""
+    """A ``DMCEnv`` for ``cartpole-swingup`` or ``mbrl_gym/cartpole-swingup-v0`` (no wrappers)."""
     domain, task = parse_task_name(name)
     return DMCEnv(domain, task, **kwargs)
 

@@ -2,7 +2,7 @@
 
 A planner steps many copies of a task's physics at once (``mujoco.batch``) and needs their
 observations without a Python loop over copies. Each domain registers an observer: a function
-from :class:`BatchedFields` (named access to ``[B, ...]`` arrays such as ``qpos`` or ``xmat``) to
+from ``BatchedFields`` (named access to ``[B, ...]`` arrays such as ``qpos`` or ``xmat``) to
 the observation entries, written to reproduce dm_control's ``get_observation`` exactly (tests
 compare it with the environment's observations).
 """

@@ -1,12 +1,12 @@
 """Batched rewards r_t = f(x_{t+1}, u_t) on flat observations, one class per domain.
 
-A reward is written once, against :func:`mbrl_gym.common.array_ops.namespace`, and evaluates on
+A reward is written once, against ``mbrl_gym.common.array_ops.namespace``, and evaluates on
 NumPy arrays (the environment) and on torch tensors (the planner) of shape ``[..., obs_dim]`` and
 ``[..., action_dim]``, returning ``[...]`` values in [0, 1].
 
-Domains register a factory per task with :func:`register_reward`; the factory receives a
-:class:`RewardContext` (layout, action size and the dm_control physics, to read model constants
-such as target sizes) and returns a :class:`TaskReward`.
+Domains register a factory per task with ``register_reward``; the factory receives a
+``RewardContext`` (layout, action size and the dm_control physics, to read model constants
+such as target sizes) and returns a ``TaskReward``.
 """
 
 from __future__ import annotations

@@ -50,7 +50,7 @@ def load_dm_env(
     The suite's own loaders fix the control step for some domains (walker, finger), so the
     environment is rebuilt around the loader's physics and task with our control step. The
     episode length in seconds is kept; the returned environment has no time limit of its own
-    (:class:`~mbrl_gym.envs.dmc_env.DMCEnv` counts steps itself, avoiding float step limits).
+    (``DMCEnv`` counts steps itself, avoiding float step limits).
     """
     base = suite.load(domain, task, task_kwargs={"random": seed})
     allow_headless(base.physics)
@@ -169,5 +169,5 @@ def _cached_spec(domain: str, task: str) -> TaskSpec:
 
 
 def get_task_spec(name: str) -> TaskSpec:
-    """The :class:`TaskSpec` of ``name`` (``cartpole-swingup`` or ``mbrl_gym/cartpole-swingup-v0``)."""
+    """The ``TaskSpec`` of ``name`` (``cartpole-swingup`` or ``mbrl_gym/cartpole-swingup-v0``)."""
     return _cached_spec(*parse_task_name(name))

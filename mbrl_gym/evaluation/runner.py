@@ -88,7 +88,7 @@ def evaluate(
         progress: a tqdm bar over the episodes' steps.
 
     Returns:
-        The summary: task, model and :func:`~mbrl_gym.evaluation.summarize`'s statistics.
+        The summary: task, model and ``summarize``'s statistics.
     """
     domain, task = parse_task_name(config.task)
     name = f"{domain}-{task}"

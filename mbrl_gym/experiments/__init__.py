@@ -1,10 +1,10 @@
 """The paper's studies as named experiments, a runner over a process pool or Ray, and their report.
 
-- :func:`get_experiment` / :data:`EXPERIMENTS`: the studies (``det-vs-sto``, ``multi-step``, ...) as
-  :class:`ExperimentConfig` (variants of :class:`Variant` over tasks and seeds), full or ``quick`` size.
-- :func:`expand`: an experiment -> runs (task x variant x seed) and the datasets and models they share.
-- :func:`run_experiment`: run (or resume) them; one JSON per run in ``<out>/runs``.
-- :func:`write_report`: tables (markdown) and figures of a results folder.
+- ``get_experiment`` / ``EXPERIMENTS``: the studies (``det-vs-sto``, ``multi-step``, ...) as
+  ``ExperimentConfig`` (variants of ``Variant`` over tasks and seeds), full or ``quick`` size.
+- ``expand``: an experiment -> runs (task x variant x seed) and the datasets and models they share.
+- ``run_experiment``: run (or resume) them; one JSON per run in ``<out>/runs``.
+- ``write_report``: tables (markdown) and figures of a results folder.
 
 This package sits on top of everything else; nothing below imports it.
 """

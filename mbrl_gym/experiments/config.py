@@ -59,13 +59,13 @@ class Variant(JsonConfig):
         label: unique name within the experiment, used in run ids, tables and legends.
         model: ``"deterministic"`` or ``"stochastic"`` (a learned ensemble, trained per seed), or ``"true"``
             (plan with the simulator; no dataset, no training).
-        model_overrides: fields of :class:`~mbrl_gym.models.config.ModelConfig` over the task's Table 1 preset
+        model_overrides: fields of ``ModelConfig`` over the task's Table 1 preset
             (e.g. ``{"n_members": 1}``, ``{"dt": 0.04}`` in seconds).
-        training_overrides: fields of :class:`~mbrl_gym.models.config.TrainingConfig` (e.g.
+        training_overrides: fields of ``TrainingConfig`` (e.g.
             ``{"multi_step_horizon": 5}``, ``{"input_noise": 0.01}``).
-        planner_overrides: fields of :class:`~mbrl_gym.planning.config.PlannerConfig` over the task's Table 1
+        planner_overrides: fields of ``PlannerConfig`` over the task's Table 1
             planner (e.g. ``{"replan_interval_s": 0.04}``).
-        evaluation_overrides: fields of :class:`~mbrl_gym.evaluation.EvaluationConfig` among
+        evaluation_overrides: fields of ``EvaluationConfig`` among
             ``control_dt`` (s), ``time_limit_s`` (s), ``episodes``, ``n_threads``, ``device``.
         snapshots: train only on these snapshots' episodes (the dataset-quality study); None: all.
         train_task: the task whose dataset trains the model (task transfer); None: the task planned on.
@@ -147,7 +147,7 @@ class ExperimentConfig(JsonConfig):
         variants: the arms compared.
         episodes: evaluation episodes per run (seed); the report's percentiles pool seeds x episodes.
         time_limit_s: evaluation episode length in seconds; None: dm_control's full episode.
-        collect: :class:`~mbrl_gym.data.CollectConfig` fields (all but ``task``) of the datasets the runner
+        collect: ``CollectConfig`` fields (all but ``task``) of the datasets the runner
             collects; a field other than ``hyperparams`` may be a dict task -> value (e.g. ``control_dt`` in
             seconds per task); a task missing from it gets CollectConfig's default.
         datasets: task -> an existing collection folder (or Minari dataset) to use instead of collecting.
@@ -225,7 +225,7 @@ class ExperimentConfig(JsonConfig):
         return _plain(dataclasses.asdict(self))
 
     def collect_config(self, task: str) -> CollectConfig:
-        """The :class:`CollectConfig` of ``task``'s dataset when the runner collects it."""
+        """The ``CollectConfig`` of ``task``'s dataset when the runner collects it."""
         fields = dict(self.collect)
         reserved = sorted(set(fields) & set(_COLLECT_RESERVED))
         if reserved:

@@ -55,7 +55,7 @@ class TrainJob:
 
     Attributes:
         key: unique id (train task, kind and hash), also the folder name.
-        dataset: the :class:`DatasetJob` key it trains on.
+        dataset: the ``DatasetJob`` key it trains on.
         dataset_path: that dataset's folder.
         kind: ``"deterministic"`` or ``"stochastic"``.
         snapshots: train on these snapshots' episodes only; None: all.
@@ -83,8 +83,8 @@ class RunSpec:
         task: the task planned on.
         variant: the variant.
         seed: the run's seed (training seed; evaluation seeds ``seed * 1000 + i``).
-        dataset: key of its :class:`DatasetJob` (None for the true model).
-        train: key of its :class:`TrainJob` (None for the true model).
+        dataset: key of its ``DatasetJob`` (None for the true model).
+        train: key of its ``TrainJob`` (None for the true model).
         evaluation: the EvaluationConfig as a dict, ``model`` set to the model folder or ``"true"``.
         planner: the PlannerConfig as a dict.
         eval_dir: the evaluation's folder.

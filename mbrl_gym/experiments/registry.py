@@ -379,7 +379,7 @@ def get_experiment(
     """The named study at full or ``quick`` size.
 
     Args:
-        name: one of :func:`experiment_names`.
+        name: one of ``experiment_names``.
         quick: the smoke-test size instead of the paper's.
         tasks: plan on these tasks instead of the study's (e.g. only ``["cartpole-swingup"]``).
         seeds: these seeds instead of the study's.

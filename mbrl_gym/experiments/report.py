@@ -81,7 +81,7 @@ def _true_reference(variant: dict[str, Any], variants: dict[str, dict[str, Any]]
 
 
 def build_report(results_dir: str | Path) -> Report:
-    """The report's numbers from ``results_dir`` (as :func:`~mbrl_gym.experiments.run_experiment` writes it)."""
+    """The report's numbers from ``results_dir`` (as ``run_experiment`` writes it)."""
     root = Path(results_dir)
     header, runs, failed = _load_runs(root)
     experiment = header.get("experiment", {})

@@ -131,7 +131,7 @@ class _RayBackend:
 
 @dataclasses.dataclass
 class RunnerSummary:
-    """What a call to :func:`run_experiment` did.
+    """What a call to ``run_experiment`` did.
 
     Attributes:
         out_dir: the results folder.
@@ -186,7 +186,7 @@ def run_experiment(
     """Run (or resume) every run of ``config`` into ``out_dir``.
 
     Args:
-        config: the experiment (see :func:`~mbrl_gym.experiments.get_experiment`).
+        config: the experiment (see ``get_experiment``).
         out_dir: the results folder: ``experiment.json``, ``runs/<run>.json`` (and ``.error.json``), the cache.
         backend: ``"local"`` (processes on this machine) or ``"ray"``.
         workers: local processes running stages at once (1: in this process).

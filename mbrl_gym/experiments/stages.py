@@ -21,7 +21,7 @@ def execute(kind: str, payload: dict[str, Any], threads: int) -> dict[str, Any]:
     threads; returns ``{"ok": True, ...}`` or ``{"ok": False, "error": ..., "traceback": ...}``.
 
     Workers share the machine's cores, so each stage limits torch, OpenMP and BLAS to its share
-    (:func:`~mbrl_gym.common.threads.configure_threads`)."""
+    (``configure_threads``)."""
     started = time.perf_counter()
     try:
         configure_threads(threads)
@@ -79,7 +79,7 @@ def run_dataset(job: dict[str, Any]) -> dict[str, Any]:
 
 
 def run_train(job: dict[str, Any]) -> dict[str, Any]:
-    """Train (or resume, or reuse) the model of a :class:`~mbrl_gym.experiments.plan.TrainJob` (as a dict)."""
+    """Train (or resume, or reuse) the model of a ``TrainJob`` (as a dict)."""
     from mbrl_gym.common.io import atomic_write_json
     from mbrl_gym.models.fit import train_from_dataset
 

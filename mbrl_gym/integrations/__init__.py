@@ -1,5 +1,5 @@
 """Bridges to other RL libraries. Each submodule imports its library lazily, on first use.
 
-- :mod:`mbrl_gym.integrations.torchrl`: TorchRL environments, the MPC policy as a TensorDict module,
+- ``mbrl_gym.integrations.torchrl``: TorchRL environments, the MPC policy as a TensorDict module,
   model training from a TorchRL replay buffer.
 """

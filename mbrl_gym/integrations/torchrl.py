@@ -1,11 +1,11 @@
 """TorchRL interoperability: environments, the MPC policy as a TensorDict module, training from a replay buffer.
 
-- :func:`make_torchrl_env`: any mbrl_gym task as a TorchRL env (``GymEnv`` for a name, ``GymWrapper``
+- ``make_torchrl_env``: any mbrl_gym task as a TorchRL env (``GymEnv`` for a name, ``GymWrapper``
   around a Gymnasium env you already hold), with an ``is_init`` flag at every episode start.
-- :class:`MPCPolicyModule`: a :class:`~mbrl_gym.planning.MPCPolicy` behind TensorDict keys, for
-  ``SyncDataCollector`` and ``env.rollout``; :func:`true_model_module` binds the simulator to the very
+- ``MPCPolicyModule``: a ``MPCPolicy`` behind TensorDict keys, for
+  ``SyncDataCollector`` and ``env.rollout``; ``true_model_module`` binds the simulator to the very
   Gymnasium env the TorchRL env steps.
-- :class:`ReplayBufferSampler`: training windows for :func:`~mbrl_gym.models.train_model` drawn from a
+- ``ReplayBufferSampler``: training windows for ``train_model`` drawn from a
   TorchRL replay buffer (1-step from any sampler, multi-step from a ``SliceSampler``).
 
 This module imports TorchRL at import time; ``import mbrl_gym`` never imports it.
@@ -60,13 +60,13 @@ def make_torchrl_env(
     Args:
         task_or_env: a task name (``"cartpole-swingup"``) or id (``"mbrl_gym/cartpole-swingup-v0"``),
             made with ``torchrl.envs.GymEnv``; or a Gymnasium env of an mbrl_gym task, wrapped as is
-            with ``GymWrapper`` (use this to plan with that env's simulator, see :func:`true_model_module`).
+            with ``GymWrapper`` (use this to plan with that env's simulator, see ``true_model_module``).
         info_keys: ``info`` scalars to copy into the TensorDict as float32 entries, any of
-            :data:`INFO_KEYS` (``dense_*`` only for tasks with a batched reward).
+            ``INFO_KEYS`` (``dense_*`` only for tasks with a batched reward).
         track_init: append TorchRL's ``InitTracker``, which writes ``is_init`` = True at every reset;
-            :class:`MPCPolicyModule` reads it to start a new plan.
+            ``MPCPolicyModule`` reads it to start a new plan.
         device: the TorchRL env's device (default: TorchRL's).
-        env_kwargs: keyword arguments of :class:`~mbrl_gym.envs.DMCEnv` (``control_timestep``,
+        env_kwargs: keyword arguments of ``DMCEnv`` (``control_timestep``,
             ``reward``, ``time_limit_s``, ...), for a task name only.
     """
     if isinstance(task_or_env, str):
@@ -115,7 +115,7 @@ class _ScalarInfoReader(BaseInfoDictReader):
 
 
 def gym_env_of(env: EnvBase) -> gym.Env:
-    """The Gymnasium env a TorchRL env from :func:`make_torchrl_env` steps (through any transforms)."""
+    """The Gymnasium env a TorchRL env from ``make_torchrl_env`` steps (through any transforms)."""
     base = env.base_env if isinstance(env, TransformedEnv) else env
     # Batched envs resolve unknown attributes on their workers, so only a GymWrapper is asked.
     inner = getattr(base, "_env", None) if isinstance(base, GymWrapper) else None
@@ -125,7 +125,7 @@ def gym_env_of(env: EnvBase) -> gym.Env:
 
 
 class MPCPolicyModule(TensorDictModuleBase):
-    """A :class:`~mbrl_gym.planning.MPCPolicy` as a TensorDict module: reads observations, writes actions.
+    """A ``MPCPolicy`` as a TensorDict module: reads observations, writes actions.
 
     Each call hands every environment's observation to ``MPCPolicy.predict`` with ``episode_start``
     taken from ``init_key``, so the per-environment warm-started plan is dropped exactly where TorchRL
@@ -141,7 +141,7 @@ class MPCPolicyModule(TensorDictModuleBase):
 
     Args:
         policy: the planner. For the true model it must plan with the simulators of the very envs the
-            TorchRL env steps (see :func:`true_model_module`).
+            TorchRL env steps (see ``true_model_module``).
         observation_key: where the flat observation ``[*batch, obs_dim]`` is read.
         action_key: where the action ``[*batch, action_dim]`` (float32) is written.
         init_key: the boolean episode-start flag ``[*batch, 1]`` written by ``InitTracker``.
@@ -198,13 +198,13 @@ class MPCPolicyModule(TensorDictModuleBase):
 def true_model_module(
     env: EnvBase, config: PlannerConfig | None = None, seed: int | None = 0, n_threads: int | None = None
 ) -> MPCPolicyModule:
-    """:class:`MPCPolicyModule` planning with the simulator of the Gymnasium env inside ``env``.
+    """``MPCPolicyModule`` planning with the simulator of the Gymnasium env inside ``env``.
 
     ``SimulatorDynamics`` copies the live physics state of one Gymnasium env at each replan, so the
     planner must be bound to the instance the TorchRL env steps; this looks it up through the wrapper.
 
     Args:
-        env: a TorchRL env from :func:`make_torchrl_env` (one environment, not batched).
+        env: a TorchRL env from ``make_torchrl_env`` (one environment, not batched).
         config: planner settings; default the task's Table 1 preset.
         seed: seeds the planner's sampling.
         n_threads: threads of the simulator's batched rollouts (default: the thread policy).
@@ -213,10 +213,10 @@ def true_model_module(
 
 
 class ReplayBufferSampler:
-    """Training windows for :func:`~mbrl_gym.models.train_model` drawn from a TorchRL replay buffer.
+    """Training windows for ``train_model`` drawn from a TorchRL replay buffer.
 
     The buffer holds TorchRL's step layout (``observation``, ``action``, ``("next", "observation")``),
-    e.g. :func:`mbrl_gym.data.torchrl_io.replay_buffer` or a collector's output.
+    e.g. ``mbrl_gym.data.torchrl_io.replay_buffer`` or a collector's output.
 
     - Horizon 1 (the 1-step and likelihood losses): any sampler; each update draws
       ``n_members * batch`` steps with ``buffer.sample``.
@@ -314,7 +314,7 @@ def trajectories_from_tensordict(
     action_key: NestedKey = "action",
     done_key: NestedKey = ("next", "done"),
 ) -> Trajectories:
-    """The episodes in TorchRL step data, as :class:`~mbrl_gym.models.Trajectories` for ``train_model``.
+    """The episodes in TorchRL step data, as ``Trajectories`` for ``train_model``.
 
     Args:
         data: steps in time order along the last batch dimension: a collector's batch ``[T]`` or

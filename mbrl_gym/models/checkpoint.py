@@ -20,7 +20,7 @@ def save_model(model: DynamicsEnsemble, path: str | Path, meta: dict[str, Any]) 
     """Write ``path`` (torch) and ``path`` with suffix ``.json`` (the same metadata, readable).
 
     ``meta`` should name the task, the data's control step and anything a user of the model
-    must match (observation layout, action substeps); it is returned by :func:`load_model`.
+    must match (observation layout, action substeps); it is returned by ``load_model``.
     """
     path = Path(path)
     payload = {

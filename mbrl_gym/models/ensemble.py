@@ -93,7 +93,7 @@ class DynamicsEnsemble(nn.Module):
 
     The standardisers of inputs and targets and the data statistics the losses use
     (``obs_var``, the diagonal variance; ``obs_chol``, the Cholesky factor of the covariance,
-    for input noise) are buffers, set from training data by :meth:`fit_statistics`.
+    for input noise) are buffers, set from training data by ``fit_statistics``.
     """
 
     obs_var: torch.Tensor  # buffers: the data's per-dimension variance and its covariance's Cholesky factor
@@ -172,7 +172,7 @@ class DynamicsEnsemble(nn.Module):
         """Open-loop predictions ``[E, B, T, obs_dim]`` from ``obs0`` ``[E, B, obs_dim]`` (or
         ``[B, obs_dim]``, shared by all members) under ``actions`` ``[E, B, T, A]`` (or ``[B, T, A]``).
 
-        Without gradients, predictions take a fused path (:meth:`_fused_rollout`) that gives the
+        Without gradients, predictions take a fused path (``_fused_rollout``) that gives the
         same means to float rounding in about half the time (sampled noise is drawn in another
         order, so sampled rollouts differ from stepping with the same generator, not in law).
         """
@@ -190,7 +190,7 @@ class DynamicsEnsemble(nn.Module):
     def _fused_rollout(
         self, obs: torch.Tensor, actions: torch.Tensor, sample: bool = False, generator: torch.Generator | None = None
     ) -> torch.Tensor:
-        """:meth:`rollout` without gradients, rearranged for speed on CPU (same numbers to float
+        """``rollout`` without gradients, rearranged for speed on CPU (same numbers to float
         rounding):
 
         - the standardisers and ``dt`` are folded into the first and last layers, and

@@ -26,12 +26,12 @@ def train_from_dataset(
     preset the model's time step defaults to the dataset's control step.
 
     Args:
-        source: what :func:`mbrl_gym.data.load_episodes` accepts (a collection folder, a Minari id, ...).
+        source: what ``mbrl_gym.data.load_episodes`` accepts (a collection folder, a Minari id, ...).
         kind: ``"deterministic"`` or ``"stochastic"``.
         out_dir: where ``model.pt``, its JSON, metrics, TensorBoard logs and the resumable training
             state go.
         snapshots: train on these snapshots' episodes only (the paper's dataset-quality study).
-        model_overrides, training_overrides: fields of :class:`ModelConfig` / :class:`TrainingConfig`.
+        model_overrides, training_overrides: fields of ``ModelConfig`` / ``TrainingConfig``.
     """
     from mbrl_gym.data.loader import load_episodes
 

@@ -1,7 +1,7 @@
 """The planner's only view of the world: batched rollouts of action sequences.
 
-The simulator (:class:`~mbrl_gym.planning.simulator.SimulatorDynamics`) and learned models both
-implement :class:`Dynamics`; the planner never asks which one it holds.
+The simulator (``SimulatorDynamics``) and learned models both
+implement ``Dynamics``; the planner never asks which one it holds.
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ class Dynamics(abc.ABC):
     Attributes:
         dt: seconds per predicted step; plans are interpolated at this step.
         obs_dim, action_dim: sizes of observations and actions.
-        n_members: ensemble members E in every :class:`Rollout`.
+        n_members: ensemble members E in every ``Rollout``.
         action_low, action_high: action bounds, ``[action_dim]`` float32.
         reward: the task's batched reward on (next observation, action).
         action_substeps: environment control steps per dynamics step whose actions the dynamics

@@ -16,7 +16,7 @@ from mbrl_gym.planning.dynamics import Dynamics, Rollout
 
 
 class LearnedDynamics(Dynamics):
-    """Plans through a :class:`~mbrl_gym.models.DynamicsEnsemble`, as the paper does.
+    """Plans through a ``DynamicsEnsemble``, as the paper does.
 
     Every action sequence is rolled out under every member (``Rollout`` ``[E, B, ...]``): each
     particle keeps one member for its whole rollout, and the planner scores a sequence by its

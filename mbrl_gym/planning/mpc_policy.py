@@ -64,7 +64,7 @@ HISTORY_LIMIT = 10_000
 
 
 class MPCPolicy:
-    """CEM-MPC over a :class:`~mbrl_gym.planning.dynamics.Dynamics`, usable wherever SB3 expects a policy.
+    """CEM-MPC over a ``Dynamics``, usable wherever SB3 expects a policy.
 
     ``predict`` takes one observation ``[obs_dim]`` or a batch ``[n_envs, obs_dim]`` (as SB3's
     ``evaluate_policy`` passes from a ``DummyVecEnv``) and keeps one warm-started plan per
@@ -73,7 +73,7 @@ class MPCPolicy:
     the simulator is bound to its environments and takes exactly one observation per environment;
     one over a learned model takes any batch size (a plan per row, created on first use).
 
-    Per-step diagnostics (:meth:`diagnostics`) cover the current episode, capped at the last
+    Per-step diagnostics (``diagnostics``) cover the current episode, capped at the last
     ``HISTORY_LIMIT`` steps, so a loop that never signals an episode start does not grow them.
 
     Args:
@@ -306,7 +306,7 @@ def true_model_policy(
     tensorboard_log: str | None = None,
     terminal_value: TerminalValue | None = None,
 ) -> MPCPolicy:
-    """An :class:`MPCPolicy` planning with the true simulator of ``env``: a Gymnasium env, or an
+    """An ``MPCPolicy`` planning with the true simulator of ``env``: a Gymnasium env, or an
     SB3 ``DummyVecEnv`` / Gymnasium ``SyncVectorEnv`` of mbrl_gym envs (one simulator each).
 
     ``config`` defaults to the paper's Table 1 preset of the env's task; ``n_threads`` (the MuJoCo
@@ -340,8 +340,8 @@ def learned_model_policy(
     tensorboard_log: str | None = None,
     terminal_value: TerminalValue | None = None,
 ) -> MPCPolicy:
-    """An :class:`MPCPolicy` planning with a trained ensemble: a checkpoint path (``model.pt`` or
-    its run folder) or a :class:`~mbrl_gym.planning.learned.LearnedDynamics`.
+    """An ``MPCPolicy`` planning with a trained ensemble: a checkpoint path (``model.pt`` or
+    its run folder) or a ``LearnedDynamics``.
 
     Args:
         model: the model to plan with.

@@ -30,7 +30,7 @@ _EPISODE_FIELDS = ("body_pos", "geom_pos", "geom_size", "site_pos", "site_size",
 
 
 class SimulatorDynamics(Dynamics):
-    """Rolls out action sequences through copies of a live :class:`~mbrl_gym.envs.DMCEnv`'s simulator.
+    """Rolls out action sequences through copies of a live ``DMCEnv``'s simulator.
 
     One ``mujoco.batch.Batch`` (a persistent pool of MjData on ``n_threads`` threads) steps every
     sequence at once; per control step one C call advances all copies and the task's batched

@@ -14,7 +14,7 @@ from mbrl_gym.models.ensemble import DynamicsEnsemble
 
 
 class LearnedModelEnv(gym.Env[np.ndarray, np.ndarray]):
-    """Steps a :class:`~mbrl_gym.models.DynamicsEnsemble` instead of the simulator, with the task's reward.
+    """Steps a ``DynamicsEnsemble`` instead of the simulator, with the task's reward.
 
     Args:
         model: the trained ensemble (its ``dt`` is this env's step).

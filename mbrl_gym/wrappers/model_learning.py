@@ -16,7 +16,7 @@ from mbrl_gym.models.trainer import FitResult, train_model
 class ModelLearningWrapper(gym.Wrapper):
     """Records every transition through the environment and (re)trains a dynamics ensemble on them.
 
-    Training runs every ``train_every`` steps (and on demand with :meth:`train_model`) on the
+    Training runs every ``train_every`` steps (and on demand with ``train_model``) on the
     episodes recorded so far, the unfinished one included; a fifth of the finished episodes is
     held out for validation once there are at least five. The latest model is ``self.model``.
 
