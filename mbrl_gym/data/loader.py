@@ -23,6 +23,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from mbrl_gym.common.timesteps import multiple_of
 from mbrl_gym.data.episode import Episode
 from mbrl_gym.data.minari_io import METADATA_KEY
 from mbrl_gym.data.windows import Transitions, WindowSet, windows_to_transitions
@@ -272,8 +273,7 @@ class EpisodeDataset(Sequence[Episode]):
         if control_dt is not None and self.info.control_dt is not None:
             if not (isinstance(control_dt, (int, float)) and math.isfinite(control_dt) and control_dt > 0):
                 raise ValueError(f"control_dt must be a positive number of seconds, got {control_dt!r}")
-            ratio = control_dt / self.info.control_dt
-            if ratio < 1 - 1e-9 or not math.isclose(ratio, round(ratio), rel_tol=1e-6):
+            if multiple_of(control_dt, self.info.control_dt) is None:
                 raise ValueError(
                     f"{what} steps every {control_dt:g} s, not a whole multiple of dataset {name}'s "
                     f"control step {self.info.control_dt:g} s"

@@ -12,6 +12,7 @@ from dm_control import suite
 from dm_control.rl import control
 
 from mbrl_gym._gl import allow_headless
+from mbrl_gym.common.timesteps import multiple_of
 from mbrl_gym.envs.layout import ObservationLayout
 from mbrl_gym.envs.rewards import RewardContext, TaskReward, reward_factory
 
@@ -69,12 +70,12 @@ def check_control_dt(control_dt: float, physics_dt: float, name: str) -> int:
     """Number of physics steps per control step; a clear error where it is not a whole number."""
     if not (isinstance(control_dt, (int, float)) and math.isfinite(control_dt) and control_dt > 0):
         raise ValueError(f"control_timestep must be a positive number of seconds, got {control_dt!r}")
-    ratio = control_dt / physics_dt
-    n = round(ratio)
-    if n < 1 or abs(ratio - n) > 1e-6 * max(1.0, ratio):
+    n = multiple_of(control_dt, physics_dt)
+    if n is None:
+        nearest = max(1, round(control_dt / physics_dt))
         raise ValueError(
             f"control_timestep={control_dt} s is not a whole multiple of {name}'s physics step "
-            f"{physics_dt} s (try {max(1, n) * physics_dt:g} s)"
+            f"{physics_dt} s (try {nearest * physics_dt:g} s)"
         )
     return n
 

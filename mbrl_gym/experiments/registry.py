@@ -10,6 +10,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from mbrl_gym.common.timesteps import multiple_of
 from mbrl_gym.experiments.config import ExperimentConfig, Variant
 
 # The four domains of the ablations (Sec. 4; the humanoid only enters Fig. 2, where every model fails on it).
@@ -316,8 +317,7 @@ MODEL_DTS_S = (0.005, 0.01, 0.02, 0.025, 0.04, 0.05, 0.1)
 
 
 def _dt_fits(dt: float, data_dt: float) -> bool:
-    k = round(dt / data_dt)
-    return k >= 1 and abs(k * data_dt - dt) < 1e-9
+    return multiple_of(dt, data_dt) is not None
 
 
 def time_step(quick: bool = False) -> ExperimentConfig:

@@ -15,6 +15,7 @@ import torch
 
 from mbrl_gym.common.device import resolve_device
 from mbrl_gym.common.io import atomic_write_bytes, atomic_write_json, make_out_dir
+from mbrl_gym.common.timesteps import multiple_of
 from mbrl_gym.models.checkpoint import load_torch_file, save_model
 from mbrl_gym.models.config import ModelConfig, TrainingConfig
 from mbrl_gym.models.data import Trajectories
@@ -80,6 +81,18 @@ class FitResult:
     history: list[dict[str, Any]] = field(default_factory=list)
     samples_per_s: float = float("nan")
 
+    @property
+    def best(self) -> dict[str, Any]:
+        """The metrics of the validation the model was taken at (the last one where none is marked)."""
+        return next((row for row in self.history if row["update"] == self.best_update), self.final)
+
+    @property
+    def final(self) -> dict[str, Any]:
+        """The metrics of the last validation."""
+        if not self.history:
+            raise ValueError("this training ran no validation")
+        return self.history[-1]
+
 
 def evaluate_model(
     model: DynamicsEnsemble, test: Trajectories, trajectory_horizon_s: float, max_windows: int = 2000, seed: int = 0
@@ -130,8 +143,8 @@ def train_model(
     ``WindowSampler.sample``'s signature (e.g. ``mbrl_gym.integrations.torchrl.ReplayBufferSampler``),
     drawing at the model's step. ``train`` still gives the data statistics, dt and sizes.
     """
-    k = round(model_config.dt / train.dt)
-    if k < 1 or abs(k * train.dt - model_config.dt) > 1e-9:
+    k = multiple_of(model_config.dt, train.dt)
+    if k is None:
         raise ValueError(f"model dt {model_config.dt} s is not a whole multiple of the data's step {train.dt} s")
     if (train.obs_dim, train.action_dim) != (test.obs_dim, test.action_dim):
         raise ValueError("train and test data have different observation or action sizes")
@@ -146,7 +159,7 @@ def train_model(
     optimizer = torch.optim.Adam(model.parameters(), lr=training.learning_rate, weight_decay=training.weight_decay)
     if sampler is None:
         sampler = WindowSampler(train_k, training.multi_step_horizon, device)
-    elif getattr(sampler, "dt", None) is not None and abs(sampler.dt - model_config.dt) > 1e-9:
+    elif getattr(sampler, "dt", None) is not None and multiple_of(sampler.dt, model_config.dt) != 1:
         raise ValueError(f"the sampler's data step {sampler.dt} s differs from the model's dt {model_config.dt} s")
     meta = {**(meta or {}), "data_dt": train.dt, "action_substeps": k}
 

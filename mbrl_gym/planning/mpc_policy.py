@@ -14,6 +14,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from mbrl_gym.common.timesteps import multiple_of
 from mbrl_gym.planning.cem import CEMPlanner, TerminalValue
 from mbrl_gym.planning.config import PlannerConfig
 from mbrl_gym.planning.dynamics import Dynamics
@@ -106,11 +107,12 @@ class MPCPolicy:
             raise ValueError(f"control_dt must be a finite number of seconds, got {control_dt!r}")
         self.control_dt = float(control_dt)
         replan_s = self.control_dt if config.replan_interval_s is None else config.replan_interval_s
-        self.replan_every = max(1, round(replan_s / self.control_dt))
-        if abs(self.replan_every * self.control_dt - replan_s) > 1e-6:
+        replan_every = multiple_of(replan_s, self.control_dt)
+        if replan_every is None:
             raise ValueError(
                 f"replan_interval_s={replan_s} is not a whole number of control steps of {self.control_dt} s"
             )
+        self.replan_every = replan_every
         self.obs_dim, self.action_dim = first.obs_dim, first.action_dim
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (self.obs_dim,), np.float32)
         self.action_space = gym.spaces.Box(first.action_low, first.action_high, dtype=np.float32)
