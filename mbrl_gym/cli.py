@@ -209,7 +209,7 @@ def _cmd_train_model(args: argparse.Namespace) -> int:
         training_overrides=training_overrides,
         progress=not args.no_progress,
     )
-    best = next(h for h in result.history if h["update"] == result.best_update)
+    best = result.best
     print(
         f"best at update {result.best_update}: test 1-step MSE {best['one_step_mse']:.3g}, "
         f"{best['trajectory_steps']}-step trajectory MSE {best['trajectory_mse']:.3g} (normalised, ensemble mean)"

@@ -125,7 +125,7 @@ def run_demo(config: DemoConfig, out_dir: str | Path = "runs/demo", progress: bo
         progress=progress,
     )
     timings["train_s"] = time.perf_counter() - started
-    best = next(h for h in fit.history if h["update"] == fit.best_update)
+    best = fit.best
 
     # train_from_dataset wrote the open-loop check on held-out episodes next to the model.
     shutil.copyfile(out / "model" / "open_loop.png", out / "open_loop.png")

@@ -98,18 +98,21 @@ def run_train(job: dict[str, Any]) -> dict[str, Any]:
         training_overrides=job["training"],
         progress=False,
     )
-    metrics = json.loads((out / "metrics.json").read_text())
-    best = next((h for h in metrics["history"] if h["update"] == metrics["best_update"]), metrics["history"][-1])
     outcome = {
         "model_dir": str(out),
         "wall_s": time.perf_counter() - started,
         "samples_per_s": fit.samples_per_s,
-        "best_update": metrics["best_update"],
-        "best": {k: v for k, v in best.items() if isinstance(v, (int, float, str)) or v is None},
-        "final": {k: v for k, v in metrics["history"][-1].items() if isinstance(v, (int, float, str)) or v is None},
+        "best_update": fit.best_update,
+        "best": _scalars(fit.best),
+        "final": _scalars(fit.final),
     }
     atomic_write_json(out / STAGE_MARKER, {"config": job, "result": outcome})
     return {**outcome, "cached": False}
+
+
+def _scalars(metrics: dict[str, Any]) -> dict[str, Any]:
+    """The metrics that fit a summary table (per-member lists left out)."""
+    return {k: v for k, v in metrics.items() if isinstance(v, (int, float, str)) or v is None}
 
 
 def run_evaluation(job: dict[str, Any]) -> dict[str, Any]:
