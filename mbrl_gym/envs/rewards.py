@@ -14,12 +14,16 @@ from __future__ import annotations
 import abc
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
 from mbrl_gym.common.array_ops import Array, clip, is_tensor
 from mbrl_gym.envs.layout import ObservationLayout
+
+# How a batched reward relates to dm_control's (``TaskReward.kind``). "Dense" names only the env's
+# choice of reward (``DMCEnv(reward="dense")``, the batched one), never a kind.
+RewardFidelity = Literal["exact", "surrogate", "approx"]
 
 
 @dataclass(frozen=True)
@@ -38,20 +42,17 @@ class TaskReward(abc.ABC):
     """A reward on (next observation, action), batched over leading axes.
 
     Attributes:
-        kind: ``"exact"`` where the value equals dm_control's reward for the same step (to float
-            rounding); ``"dense"`` for a smooth surrogate of a sparse dm_control reward (1 where
-            dm_control's is 1, falling with the distance to that goal); ``"approx"`` where
+        kind: how the value relates to dm_control's reward. ``"exact"`` where it equals dm_control's
+            reward for the same step (to float rounding); ``"surrogate"`` for a smooth stand-in for
+            a sparse dm_control reward (1 where dm_control's is 1, falling with the distance to that
+            goal); ``"approx"`` where
             dm_control uses a quantity the observation lacks and a stand-in from the observation
             replaces it.
         description: one line on what is rewarded and how it differs from dm_control's reward.
     """
 
-    kind: str = "exact"
+    kind: RewardFidelity = "exact"
     description: str = ""
-
-    @property
-    def matches_task_reward(self) -> bool:
-        return self.kind == "exact"
 
     def __init__(self, layout: ObservationLayout, action_dim: int):
         self.layout = layout

@@ -1,5 +1,7 @@
 """Batched rewards against dm_control's own reward along random rollouts, and their contracts."""
 
+import typing
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -9,6 +11,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from mbrl_gym.envs import get_task_spec
+from mbrl_gym.envs.rewards import RewardFidelity
 
 EXACT_TASKS = [
     "cartpole-swingup",
@@ -123,7 +126,16 @@ def test_reward_rejects_wrong_shapes_and_mixed_kinds():
         spec.reward(torch.zeros(3, 5), np.zeros((3, 1)))
 
 
-def test_finger_spin_dense_reward_is_one_at_goal_and_falls_with_distance():
+def test_every_batched_reward_names_its_fidelity_and_dense_names_no_kind():
+    kinds = {}
+    for task in ALL_REWARD_TASKS:
+        kinds[task] = get_task_spec(task).reward.kind
+        assert kinds[task] in typing.get_args(RewardFidelity), task
+    assert kinds["finger-spin"] == kinds["finger-turn_easy"] == kinds["ball_in_cup-catch"] == "surrogate"
+    assert kinds["cartpole-swingup"] == kinds["reacher-easy"] == "exact" and kinds["walker-walk"] == "approx"
+
+
+def test_finger_spin_surrogate_reward_is_one_at_goal_and_falls_with_distance():
     spec = get_task_spec("finger-spin")
     velocity = spec.layout["velocity"]
     hinge = np.array([-30.0, -15.0, -10.0, -5.0, 0.0, 5.0])
@@ -134,7 +146,7 @@ def test_finger_spin_dense_reward_is_one_at_goal_and_falls_with_distance():
     np.testing.assert_allclose(r, [1.0, 1.0, 10 / 15, 5 / 15, 0.0, 0.0], atol=1e-12)
 
 
-def test_ball_in_cup_dense_reward_is_one_in_cup_and_falls_with_distance():
+def test_ball_in_cup_surrogate_reward_is_one_in_cup_and_falls_with_distance():
     env = gym.make("mbrl_gym/ball_in_cup-catch-v0").unwrapped
     env.reset(seed=0)
     spec = env.spec_task

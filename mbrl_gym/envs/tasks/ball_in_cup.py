@@ -10,7 +10,7 @@ from mbrl_gym.envs.rewards import RewardContext, TaskReward, register_reward
 
 
 class BallInCupReward(TaskReward):
-    """Dense catch: 1 with the ball inside the cup's target box (dm_control's sparse goal), and
+    """Surrogate catch: 1 with the ball inside the cup's target box (dm_control's sparse goal), and
     outside it a Gaussian in the Euclidean distance from the ball centre to that box.
 
     The target box is the ``target`` site shrunk by the ball radius, exactly dm_control's
@@ -18,8 +18,8 @@ class BallInCupReward(TaskReward):
     observation with offsets read from the model.
     """
 
-    kind = "dense"
-    description = "dense: 1 with the ball in the cup, Gaussian in its distance to the cup (0.1 at 0.3 m)"
+    kind = "surrogate"
+    description = "surrogate: 1 with the ball in the cup, Gaussian in its distance to the cup (0.1 at 0.3 m)"
     margin_m = 0.3
 
     def __init__(self, ctx: RewardContext):

@@ -13,14 +13,14 @@ from mbrl_gym.envs.rewards import RewardContext, TaskReward, register_reward
 
 
 class FingerSpinReward(TaskReward):
-    """Dense spin: 1 at hinge velocity <= -15 rad/s (dm_control's sparse goal), linear to 0 at rest.
+    """Surrogate spin: 1 at hinge velocity <= -15 rad/s (dm_control's sparse goal), linear to 0 at rest.
 
     The distance to the goal set is ``hinge_velocity + 15`` rad/s; the reward falls linearly
     over a margin of 15 rad/s, so it equals ``clip(-hinge_velocity / 15, 0, 1)``.
     """
 
-    kind = "dense"
-    description = "dense: 1 at hinge velocity <= -15 rad/s, falling linearly to 0 at rest"
+    kind = "surrogate"
+    description = "surrogate: 1 at hinge velocity <= -15 rad/s, falling linearly to 0 at rest"
 
     def __init__(self, ctx: RewardContext):
         super().__init__(ctx.layout, ctx.action_dim)
@@ -38,11 +38,11 @@ class FingerSpinReward(TaskReward):
 
 
 class FingerTurnReward(TaskReward):
-    """Dense turn: 1 with the tip inside the target (dm_control's sparse goal), Gaussian in the
+    """Surrogate turn: 1 with the tip inside the target (dm_control's sparse goal), Gaussian in the
     signed distance to the target surface outside it."""
 
-    kind = "dense"
-    description = "dense: 1 with the tip in the target, Gaussian in the distance to it (0.1 at 0.2 m)"
+    kind = "surrogate"
+    description = "surrogate: 1 with the tip in the target, Gaussian in the distance to it (0.1 at 0.2 m)"
     margin_m = 0.2
 
     def __init__(self, ctx: RewardContext):
