@@ -227,16 +227,17 @@ class DMCEnv(gym.Env[np.ndarray, np.ndarray]):
     # -- helpers ------------------------------------------------------------------------------------
 
     def _check_action(self, action: Any) -> np.ndarray:
-        expected = f"{self.spec_task.name} takes actions of shape {self.action_space.shape}"
+        shape = (self.spec_task.action_dim,)
+        expected = f"{self.spec_task.name} takes actions of shape {shape}"
         if action is None:
             raise ValueError(f"step() got None as the action; {expected}")
         try:
             array = np.asarray(action, dtype=np.float64)
         except (TypeError, ValueError) as error:
             raise ValueError(f"{expected}, got {action!r} ({type(action).__name__}): {error}") from None
-        if array.shape != self.action_space.shape:
-            if array.size == self.action_space.shape[0] and array.ndim <= 1:
-                array = array.reshape(self.action_space.shape)
+        if array.shape != shape:
+            if array.size == shape[0] and array.ndim <= 1:
+                array = array.reshape(shape)
             else:
                 raise ValueError(f"{expected}, got shape {array.shape}")
         if not np.all(np.isfinite(array)):
