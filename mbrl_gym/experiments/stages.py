@@ -12,13 +12,14 @@ from pathlib import Path
 from typing import Any
 
 from mbrl_gym.common.threads import configure_threads
+from mbrl_gym.experiments.jobs import StageKind, StageOutcome
 
 STAGE_MARKER = "experiment_stage.json"
 
 
-def execute(kind: str, payload: dict[str, Any], threads: int) -> dict[str, Any]:
-    """Run stage ``kind`` (``"dataset"``, ``"train"`` or ``"evaluate"``) on ``payload`` with ``threads`` torch
-    threads; returns ``{"ok": True, ...}`` or ``{"ok": False, "error": ..., "traceback": ...}``.
+def execute(kind: str, payload: dict[str, Any], threads: int) -> StageOutcome:
+    """Run stage ``kind`` (a ``StageKind``: ``"dataset"``, ``"train"`` or ``"evaluate"``) on ``payload`` with
+    ``threads`` torch threads; the outcome holds the stage's result or its error and traceback.
 
     Workers share the machine's cores, so each stage limits torch, OpenMP and BLAS to its share
     (``configure_threads``)."""
@@ -27,15 +28,10 @@ def execute(kind: str, payload: dict[str, Any], threads: int) -> dict[str, Any]:
         configure_threads(threads)
         import mbrl_gym  # noqa: F401  (registers the environments in a fresh worker)
 
-        stage = {"dataset": run_dataset, "train": run_train, "evaluate": run_evaluation}[kind]
-        return {"ok": True, **stage(payload)}
+        stage = {StageKind.DATASET: run_dataset, StageKind.TRAIN: run_train, StageKind.EVALUATE: run_evaluation}
+        return StageOutcome.success(stage[StageKind(kind)](payload))
     except Exception as error:  # noqa: BLE001  (recorded and reported; the grid goes on)
-        return {
-            "ok": False,
-            "error": f"{type(error).__name__}: {error}",
-            "traceback": traceback.format_exc(),
-            "wall_s": time.perf_counter() - started,
-        }
+        return StageOutcome.failure(error, traceback.format_exc(), wall_s=time.perf_counter() - started)
 
 
 def _read_marker(path: Path, config: dict[str, Any]) -> dict[str, Any] | None:
