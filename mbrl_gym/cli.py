@@ -96,9 +96,11 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 def _model_label(model: str) -> str:
     """``true``, or the run folder's name of a learned model (``runs/models/det-H20/model.pt`` -> ``det-H20``)."""
-    if model == "true":
-        return model
     from mbrl_gym.models.checkpoint import checkpoint_path
+    from mbrl_gym.planning.config import TRUE_MODEL
+
+    if model == TRUE_MODEL:
+        return model
 
     path = checkpoint_path(model)
     return (path.parent.name if path.name == "model.pt" else path.stem) or "model"
@@ -106,7 +108,7 @@ def _model_label(model: str) -> str:
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from mbrl_gym.evaluation import EvaluationConfig, evaluate
-    from mbrl_gym.planning import planner_preset
+    from mbrl_gym.planning import TRUE_MODEL, planner_preset
 
     # "is not None": a 0 must reach the config's check, not silently mean "the preset's".
     overrides = {
@@ -115,7 +117,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     planner = planner_preset(args.task, **overrides)
     config = EvaluationConfig(
         task=args.task,
-        model=args.model,
+        model=TRUE_MODEL if args.model is None else args.model,
         episodes=args.episodes,
         seed=args.seed,
         control_dt=args.control_dt,
@@ -123,9 +125,9 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         n_threads=args.threads,
         device=args.device,
     )
-    if config.model != "true":
+    if config.model != TRUE_MODEL:
         _check_device(config.device)
-    out = _check_out(args.out or f"runs/evaluate/{args.task}-{_model_label(args.model)}-seed{args.seed}")
+    out = _check_out(args.out or f"runs/evaluate/{args.task}-{_model_label(config.model)}-seed{args.seed}")
     _threads(args)
     summary = evaluate(config, planner, out_dir=out, progress=not args.no_progress)
     score, task_score = summary["score"], summary["task_score"]
@@ -157,7 +159,7 @@ def _cmd_collect(args: argparse.Namespace) -> int:
         n_snapshots=len(steps) if steps else args.snapshots,
         episodes_per_snapshot=args.episodes_per_snapshot,
         first_snapshot=args.first_snapshot,
-        snapshot_steps=steps,
+        snapshot_steps=tuple(steps) if steps else None,
         seed=args.seed,
         control_dt=args.control_dt,
         time_limit_s=args.time_limit_s,
@@ -275,7 +277,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("evaluate", help="plan on a task for some episodes and report normalised scores")
     p.add_argument("--task", required=True, help="e.g. cartpole-swingup")
-    p.add_argument("--model", default="true", help="'true' plans with the simulator; else a model.pt or its run folder")
+    # No default here: the parser stays free of torch's import; the command reads None as the true model.
+    p.add_argument("--model", help="'true' (the default) plans with the simulator; else a model.pt or its run folder")
     p.add_argument("--device", default="cpu", help="torch device of a learned model: cpu, cuda, cuda:N or auto")
     p.add_argument("--episodes", type=int, default=3)
     p.add_argument("--seed", type=int, default=0)

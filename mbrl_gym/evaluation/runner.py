@@ -2,26 +2,33 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
 
 from mbrl_gym.common.config import JsonConfig
 from mbrl_gym.common.device import resolve_device
-from mbrl_gym.common.io import atomic_write_json, atomic_write_text, make_out_dir
+from mbrl_gym.common.io import atomic_write_text
 from mbrl_gym.common.plotting import pyplot, save_figure
+from mbrl_gym.common.run_folder import RunFolder, comparable
 from mbrl_gym.common.threads import check_threads, default_threads
 from mbrl_gym.common.versions import library_versions, machine_record
+from mbrl_gym.envs.dmc_env import DMCEnv
 from mbrl_gym.envs.task_spec import env_id, parse_task_name
 from mbrl_gym.evaluation.episodes import EpisodeResult, run_episode, summarize
-from mbrl_gym.planning.config import PlannerConfig, planner_preset
-from mbrl_gym.planning.mpc_policy import learned_model_policy, true_model_policy
+from mbrl_gym.planning.config import TRUE_MODEL, PlannerConfig, planner_preset
+from mbrl_gym.planning.mpc_policy import MPCPolicy, learned_model_policy, true_model_policy
+
+if TYPE_CHECKING:
+    from mbrl_gym.planning.learned import LearnedDynamics
 
 
 @dataclass(frozen=True)
@@ -30,7 +37,7 @@ class EvaluationConfig(JsonConfig):
 
     Attributes:
         task: e.g. ``"cartpole-swingup"``.
-        model: ``"true"`` (the simulator), or the path of a trained model (``model.pt`` or its
+        model: ``TRUE_MODEL`` (``"true"``: the simulator), or the path of a trained model (``model.pt`` or its
             run folder, as ``mbrl-gym train-model`` writes).
         episodes: number of episodes, seeds ``seed, seed + 1, ...``.
         seed: first environment seed (the planner is seeded with it too).
@@ -44,7 +51,7 @@ class EvaluationConfig(JsonConfig):
     """
 
     task: str
-    model: str = "true"
+    model: str = TRUE_MODEL
     episodes: int = 3
     seed: int = 0
     control_dt: float | None = None
@@ -55,7 +62,7 @@ class EvaluationConfig(JsonConfig):
     def _validate(self) -> None:
         parse_task_name(self.task)  # ValueError naming an unknown task; kept as given, as saved folders record it
         if not self.model:
-            raise ValueError("EvaluationConfig.model must be 'true' or the path of a trained model, got ''")
+            raise ValueError(f"EvaluationConfig.model must be {TRUE_MODEL!r} or the path of a trained model, got ''")
         if self.episodes < 1:
             raise ValueError(f"EvaluationConfig.episodes must be >= 1, got {self.episodes}")
         if self.seed < 0:
@@ -93,14 +100,48 @@ def evaluate(
     domain, task = parse_task_name(config.task)
     name = f"{domain}-{task}"
     planner = planner_preset(name) if planner is None else planner
-    learned = config.model != "true"
+    learned = config.model != TRUE_MODEL
     model_record = _model_record(config.model) if learned else None
-    dynamics = None
-    if learned:
-        from mbrl_gym.planning.learned import LearnedDynamics
+    dynamics = _learned_dynamics(config, name) if learned else None
+    env_kwargs = _env_kwargs(config, planner, dynamics)
+    env = gym.make(env_id(domain, task), **env_kwargs)
+    folder = None
+    seeds = [config.seed + i for i in range(config.episodes)]
+    try:
+        policy = _policy(env, config, planner, dynamics, name)
+        record = {"evaluation": config.to_dict(), "planner": planner.to_dict(), "env_kwargs": env_kwargs}
+        if model_record is not None:
+            record["learned_model"] = model_record
+        folder = _EvaluationFolder(Path(out_dir), record) if out_dir is not None else None
+        done = dict(folder.finished) if folder is not None else {}
+        todo = [s for s in seeds if s not in done]
+        steps = _dmc(env).max_episode_steps or 0
+        with _progress_bar(progress and bool(todo), steps * len(todo), f"{name} ({config.model})") as bar:
+            for seed in todo:
+                done[seed] = run_episode(env, policy, seed, progress=bar)
+                if folder is not None:
+                    folder.add(done[seed])
+    finally:
+        env.close()
+        if folder is not None:
+            folder.close()
+    results = [done[s] for s in seeds]
+    summary = {"task": name, "model": config.model, **summarize(results)}
+    if folder is not None:
+        folder.write_summary(results, summary, f"{name} ({config.model} model)")
+    return summary
 
-        device = resolve_device(config.device, "EvaluationConfig.device")
-        dynamics = LearnedDynamics.from_checkpoint(config.model, task=name, device=str(device), seed=config.seed)
+
+def _learned_dynamics(config: EvaluationConfig, task: str) -> LearnedDynamics:
+    """The learned model of ``config`` on its device (a clear error for a missing device or checkpoint)."""
+    from mbrl_gym.planning.learned import LearnedDynamics
+
+    device = resolve_device(config.device, "EvaluationConfig.device")
+    return LearnedDynamics.from_checkpoint(config.model, task=task, device=str(device), seed=config.seed)
+
+
+def _env_kwargs(config: EvaluationConfig, planner: PlannerConfig, dynamics: LearnedDynamics | None) -> dict[str, Any]:
+    """The environment's control step and episode length, as ``gym.make`` keyword arguments."""
     control_dt = config.control_dt
     if control_dt is None:
         control_dt = planner.replan_interval_s
@@ -112,113 +153,106 @@ def evaluate(
         env_kwargs["control_timestep"] = control_dt
     if config.time_limit_s is not None:
         env_kwargs["time_limit_s"] = config.time_limit_s
-    env = gym.make(env_id(domain, task), **env_kwargs)
-    writer = None
+    return env_kwargs
+
+
+def _dmc(env: gym.Env) -> DMCEnv:
+    base = env.unwrapped
+    if not isinstance(base, DMCEnv):
+        raise TypeError(f"expected an mbrl_gym DMCEnv under the wrappers, got {type(base).__name__}")
+    return base
+
+
+def _policy(
+    env: gym.Env, config: EvaluationConfig, planner: PlannerConfig, dynamics: LearnedDynamics | None, task: str
+) -> MPCPolicy:
+    """The planner over the simulator of ``env`` (``dynamics`` None) or over the learned model."""
+    if dynamics is None:
+        n_threads = check_threads(config.n_threads, "EvaluationConfig.n_threads") or default_threads()
+        return true_model_policy(env, planner, seed=config.seed, n_threads=n_threads)
+    return learned_model_policy(dynamics, planner, task=task, control_dt=_dmc(env).control_dt, seed=config.seed)
+
+
+@contextlib.contextmanager
+def _progress_bar(show: bool, total: int, description: str) -> Iterator[Any]:
+    """A tqdm bar over ``total`` steps where ``show``, else None."""
+    if not show:
+        yield None
+        return
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=total, desc=description, unit="step", mininterval=2)
     try:
-        if dynamics is None:
-            n_threads = check_threads(config.n_threads, "EvaluationConfig.n_threads") or default_threads()
-            policy = true_model_policy(env, planner, seed=config.seed, n_threads=n_threads)
-        else:
-            policy = learned_model_policy(
-                dynamics, planner, task=name, control_dt=env.unwrapped.control_dt, seed=config.seed
-            )
-
-        out = Path(out_dir) if out_dir is not None else None
-        done: dict[int, EpisodeResult] = {}
-        record = {"evaluation": config.to_dict(), "planner": planner.to_dict(), "env_kwargs": env_kwargs}
-        if model_record is not None:
-            record["learned_model"] = model_record
-        if out is not None:
-            done = _claim_folder(out, record)
-            from torch.utils.tensorboard import SummaryWriter
-
-            writer = SummaryWriter(str(out / "tensorboard"))
-
-        seeds = [config.seed + i for i in range(config.episodes)]
-        todo = [s for s in seeds if s not in done]
-        bar = None
-        if progress and todo:
-            from tqdm.auto import tqdm
-
-            steps = env.unwrapped.max_episode_steps or 0
-            bar = tqdm(total=steps * len(todo), desc=f"{name} ({config.model})", unit="step", mininterval=2)
-        for seed in todo:
-            result = run_episode(env, policy, seed, progress=bar)
-            done[seed] = result
-            if out is not None:
-                _append_episode(out / "episodes.jsonl", result)
-            if writer is not None:
-                writer.add_scalar("eval/score", result.score, seed)
-                writer.add_scalar("eval/task_score", result.task_score, seed)
-                writer.add_scalar("eval/replan_time_s", result.replan_time_s, seed)
-                writer.add_histogram("eval/reward_discrepancy", np.asarray(result.reward_discrepancy), seed)
-        if bar is not None:
-            bar.close()
+        yield bar
     finally:
-        env.close()
-        if writer is not None:
-            writer.close()
-    results = [done[s] for s in seeds]
-    summary = {"task": name, "model": config.model, **summarize(results)}
-    if out is not None:
-        atomic_write_json(out / "summary.json", summary)
-        atomic_write_text(out / "episodes.csv", _episodes_csv(results))
-        _plot_discrepancy(results, out / "reward_discrepancy.png", f"{name} ({config.model} model)")
-    return summary
+        bar.close()
 
 
 # Fields that change how fast an evaluation runs, not what it computes: a rerun may change them.
 _NOT_COMPARED = ("episodes", "n_threads")
+_REMEDY = "use a new --out folder or delete this one"
+EPISODES_FILE = "episodes.jsonl"
 
 
-def _claim_folder(out: Path, record: dict[str, Any]) -> dict[int, EpisodeResult]:
-    """Make ``out`` this evaluation's folder and return its finished episodes by seed.
-
-    A folder with finished episodes must hold the same evaluation (``ValueError`` naming the fields
-    that differ); one without any is taken over, its ``config.json`` rewritten.
-    """
-    make_out_dir(out, "evaluation folder")
-    config_path = out / "config.json"
-    finished = _read_episodes(out / "episodes.jsonl")
-    if finished:
-        if not config_path.exists():
-            raise ValueError(
-                f"{out} holds {len(finished)} finished episode(s) but no config.json, so they cannot be "
-                "matched to this evaluation; use a new --out folder or delete this one"
-            )
-        try:
-            previous = json.loads(config_path.read_text())
-        except json.JSONDecodeError as error:
-            raise ValueError(f"{config_path} is corrupt ({error}); delete the folder to start again") from None
-        changed = _differences(_comparable(previous), _comparable(record))
-        if changed:
-            raise ValueError(
-                f"{out} holds {len(finished)} finished episode(s) of an evaluation with another config "
-                f"({'; '.join(changed)}); use a new --out folder or delete this one"
-            )
-    atomic_write_json(config_path, {**record, "versions": library_versions(), "machine": machine_record()})
-    return {r.seed: r for r in finished}
-
-
-def _comparable(record: dict[str, Any]) -> dict[str, Any]:
-    """The record as JSON values, without what a rerun may change."""
-    plain = json.loads(json.dumps(record))
-    plain.pop("versions", None)
-    plain.pop("machine", None)
+def _compared(record: dict[str, Any]) -> dict[str, Any]:
+    """The part of a folder's record a rerun must match: all but versions, machine and ``_NOT_COMPARED``."""
+    plain = comparable(record)
     for name in _NOT_COMPARED:
         plain.get("evaluation", {}).pop(name, None)
     return plain
 
 
-def _differences(before: Any, after: Any, where: str = "") -> list[str]:
-    """``"field: old -> new"`` for every leaf that differs between two JSON values (dotted paths)."""
-    if isinstance(before, dict) and isinstance(after, dict):
-        return [
-            line
-            for key in sorted(set(before) | set(after))
-            for line in _differences(before.get(key), after.get(key), f"{where}.{key}" if where else key)
-        ]
-    return [] if before == after else [f"{where}: {before!r} -> {after!r}"]
+class _EvaluationFolder:
+    """An evaluation's run folder, claimed for ``record``: its finished episodes, the episode log,
+    TensorBoard and the summary files.
+
+    A folder with finished episodes must hold the same evaluation (``ValueError`` naming the fields
+    that differ; or saying the config is gone); one without any is taken over, its ``config.json``
+    rewritten. Versions and the machine are rewritten on every run.
+
+    Args:
+        out: the folder (created).
+        record: the evaluation, planner, environment arguments and learned model, as JSON values.
+    """
+
+    def __init__(self, out: Path, record: dict[str, Any]):
+        self.folder = RunFolder(out, "evaluation", remedy=_REMEDY).create()
+        finished = _read_episodes(self.folder.path(EPISODES_FILE))
+        if finished and self.folder.saved_config() is None:
+            raise ValueError(
+                f"{out} holds {len(finished)} finished episode(s) but no config.json, so they cannot be "
+                f"matched to this evaluation; {_REMEDY}"
+            )
+        self.folder.claim(
+            {**record, "versions": library_versions(), "machine": machine_record()},
+            compared=_compared,
+            has_results=bool(finished),
+            results=f"{len(finished)} finished episode(s)",
+        )
+        self.finished = {r.seed: r for r in finished}
+        from torch.utils.tensorboard import SummaryWriter
+
+        self.writer = SummaryWriter(str(self.folder.path("tensorboard")))
+
+    def add(self, result: EpisodeResult) -> None:
+        """Append a finished episode to the log (atomically) and to TensorBoard."""
+        path = self.folder.path(EPISODES_FILE)
+        # Rewritten whole and renamed: a crash mid-write never leaves a torn line.
+        lines = path.read_text() if path.exists() else ""
+        atomic_write_text(path, lines + json.dumps(result.to_dict()) + "\n")
+        self.writer.add_scalar("eval/score", result.score, result.seed)
+        self.writer.add_scalar("eval/task_score", result.task_score, result.seed)
+        self.writer.add_scalar("eval/replan_time_s", result.replan_time_s, result.seed)
+        self.writer.add_histogram("eval/reward_discrepancy", np.asarray(result.reward_discrepancy), result.seed)
+
+    def close(self) -> None:
+        self.writer.close()
+
+    def write_summary(self, results: list[EpisodeResult], summary: dict[str, Any], title: str) -> None:
+        """``summary.json``, ``episodes.csv`` and the reward-discrepancy histogram."""
+        self.folder.write_json("summary.json", summary)
+        atomic_write_text(self.folder.path("episodes.csv"), _episodes_csv(results))
+        _plot_discrepancy(results, self.folder.path("reward_discrepancy.png"), title)
 
 
 def _model_record(model: str) -> dict[str, Any]:
@@ -230,7 +264,9 @@ def _model_record(model: str) -> dict[str, Any]:
 
     path = checkpoint_path(model)
     if not path.is_file():
-        raise FileNotFoundError(f"model {model!r}: no such checkpoint (give 'true' or a model.pt / its run folder)")
+        raise FileNotFoundError(
+            f"model {model!r}: no such checkpoint (give {TRUE_MODEL!r} or a model.pt / its run folder)"
+        )
     digest = hashlib.sha256(path.read_bytes()).hexdigest()[:16]
     return {"path": str(path), "sha256_16": digest}
 
@@ -249,12 +285,6 @@ def _read_episodes(path: Path) -> list[EpisodeResult]:
                 f"{path}:{number} is not an episode record ({error}); delete the line to rerun it"
             ) from None
     return results
-
-
-def _append_episode(path: Path, result: EpisodeResult) -> None:
-    # Rewritten whole and renamed: a crash mid-write never leaves a torn line.
-    lines = path.read_text() if path.exists() else ""
-    atomic_write_text(path, lines + json.dumps(result.to_dict()) + "\n")
 
 
 def _episodes_csv(results: list[EpisodeResult]) -> str:

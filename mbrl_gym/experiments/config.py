@@ -15,9 +15,9 @@ from mbrl_gym.common.config import JsonConfig
 from mbrl_gym.data.config import CollectConfig
 from mbrl_gym.envs.task_spec import parse_task_name
 from mbrl_gym.models.config import ModelConfig, TrainingConfig
-from mbrl_gym.planning.config import PlannerConfig
+from mbrl_gym.planning.config import TRUE_MODEL, PlannerConfig
 
-MODEL_KINDS = ("deterministic", "stochastic", "true")
+MODEL_KINDS = ("deterministic", "stochastic", TRUE_MODEL)
 # The EvaluationConfig fields a variant may change; task, model and seed are the runner's.
 EVALUATION_FIELDS = ("control_dt", "time_limit_s", "episodes", "n_threads", "device")
 # CollectConfig fields the runner sets itself for each task's dataset.
@@ -58,7 +58,7 @@ class Variant(JsonConfig):
     Attributes:
         label: unique name within the experiment, used in run ids, tables and legends.
         model: ``"deterministic"`` or ``"stochastic"`` (a learned ensemble, trained per seed), or ``"true"``
-            (plan with the simulator; no dataset, no training).
+            (``TRUE_MODEL``: plan with the simulator; no dataset, no training).
         model_overrides: fields of ``ModelConfig`` over the task's Table 1 preset
             (e.g. ``{"n_members": 1}``, ``{"dt": 0.04}`` in seconds).
         training_overrides: fields of ``TrainingConfig`` (e.g.
@@ -95,8 +95,7 @@ class Variant(JsonConfig):
             object.__setattr__(self, name, _plain(getattr(self, name)))  # equal to itself after a JSON trip
         if self.model not in MODEL_KINDS:
             raise ValueError(f"{owner}: model must be one of {MODEL_KINDS}, got {self.model!r}")
-        learned = self.model != "true"
-        if not learned and (self.model_overrides or self.training_overrides or self.snapshots or self.train_task):
+        if not self.learned and (self.model_overrides or self.training_overrides or self.snapshots or self.train_task):
             raise ValueError(f"{owner}: the true model takes no model/training overrides, snapshots or train_task")
         _check_overrides(owner, "model_overrides", self.model_overrides, ModelConfig, ModelConfig())
         if "kind" in self.model_overrides:
@@ -122,7 +121,8 @@ class Variant(JsonConfig):
 
     @property
     def learned(self) -> bool:
-        return self.model != "true"
+        """Whether the variant plans with a trained ensemble (not ``TRUE_MODEL``, the simulator)."""
+        return self.model != TRUE_MODEL
 
     @property
     def series_name(self) -> str:

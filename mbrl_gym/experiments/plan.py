@@ -16,7 +16,7 @@ from typing import Any
 
 from mbrl_gym.experiments.config import ExperimentConfig, Variant
 from mbrl_gym.models.config import model_preset
-from mbrl_gym.planning.config import planner_preset
+from mbrl_gym.planning.config import TRUE_MODEL, planner_preset
 
 # Evaluation seeds of run seed s are s * EPISODE_SEED_STRIDE + 0, 1, ...: distinct episodes across seeds.
 EPISODE_SEED_STRIDE = 1000
@@ -169,7 +169,7 @@ def expand(config: ExperimentConfig, out_dir: str | Path, cache_dir: str | Path 
                 planner = planner_preset(task).replace(**config.planner_overrides).replace(**variant.planner_overrides)
                 evaluation = {
                     "task": task,
-                    "model": trains[train_key].out_dir if train_key else "true",
+                    "model": trains[train_key].out_dir if train_key else TRUE_MODEL,
                     "episodes": config.episodes,
                     "seed": seed * EPISODE_SEED_STRIDE,
                     "control_dt": None,

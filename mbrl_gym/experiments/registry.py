@@ -12,6 +12,7 @@ from typing import Any
 
 from mbrl_gym.common.timesteps import multiple_of
 from mbrl_gym.experiments.config import ExperimentConfig, Variant
+from mbrl_gym.planning.config import TRUE_MODEL
 
 # The four domains of the ablations (Sec. 4; the humanoid only enters Fig. 2, where every model fails on it).
 PAPER_TASKS = ("cartpole-swingup", "finger-spin", "ball_in_cup-catch", "walker-walk")
@@ -111,7 +112,7 @@ def _sized(
 
 
 def _true(**kw: Any) -> Variant:
-    return Variant(label="true model", model="true", series="true model", **kw)
+    return Variant(label="true model", model=TRUE_MODEL, series="true model", **kw)
 
 
 def det_vs_sto(quick: bool = False) -> ExperimentConfig:
@@ -265,7 +266,7 @@ def replan_interval(quick: bool = False) -> ExperimentConfig:
             series=name,
             x=dt,
         )
-        for kind, name in (("deterministic", "det"), ("stochastic", "sto"), ("true", "true model"))
+        for kind, name in (("deterministic", "det"), ("stochastic", "sto"), (TRUE_MODEL, "true model"))
         for dt in REPLAN_INTERVALS_S
     ]
     return _sized(
@@ -393,10 +394,10 @@ def get_experiment(
     if tasks:
         changes["tasks"] = tuple(tasks)
         collect = dict(config.collect)
-        per_task = {"control_dt": DATA_CONTROL_DT, "total_timesteps": FULL_TIMESTEPS}
-        for name, table in per_task.items():
-            if isinstance(collect.get(name), dict):
-                collect[name] = {**{t: table[t] for t in tasks if t in table}, **collect[name]}
+        per_task: dict[str, dict[str, Any]] = {"control_dt": DATA_CONTROL_DT, "total_timesteps": FULL_TIMESTEPS}
+        for field, table in per_task.items():
+            if isinstance(collect.get(field), dict):
+                collect[field] = {**{t: table[t] for t in tasks if t in table}, **collect[field]}
         changes["collect"] = collect
     if seeds:
         changes["seeds"] = tuple(int(s) for s in seeds)

@@ -15,6 +15,7 @@ from typing import Any
 
 from mbrl_gym.common.io import atomic_write_bytes, atomic_write_json, atomic_write_text
 from mbrl_gym.common.stats import percentiles
+from mbrl_gym.planning.config import TRUE_MODEL
 
 REPORT_FILES = ("report.md", "report.json", "figure.png", "figure_mse.png")
 
@@ -73,7 +74,7 @@ def _load_runs(results_dir: Path) -> tuple[dict[str, Any], list[dict[str, Any]],
 
 def _true_reference(variant: dict[str, Any], variants: dict[str, dict[str, Any]]) -> str | None:
     """The true-model variant a learned one is compared with: the only one, or the one at the same x."""
-    trues = [label for label, v in variants.items() if v["model"] == "true"]
+    trues = [label for label, v in variants.items() if v["model"] == TRUE_MODEL]
     if len(trues) == 1:
         return trues[0]
     same_x = [label for label in trues if variants[label]["x"] == variant["x"]]
@@ -124,7 +125,7 @@ def build_report(results_dir: str | Path) -> Report:
                 cell[name] = percentiles(values) if values else None
             cells.setdefault(label, {})[task] = cell
     for label, row in cells.items():
-        reference = _true_reference(variants[label], variants) if variants[label]["model"] != "true" else None
+        reference = _true_reference(variants[label], variants) if variants[label]["model"] != TRUE_MODEL else None
         for task, cell in row.items():
             true_cell = cells.get(reference, {}).get(task) if reference else None
             if true_cell and true_cell["score"]["mean"] != 0:
@@ -214,7 +215,7 @@ def _plot(report: Report, metric: str, ylabel: str, log_y: bool = False) -> byte
     tasks = [t for t in report.tasks if any(t in row and row[t].get(metric) for row in report.cells.values())]
     if not tasks:
         return None
-    lines = all(v["x"] is not None for v in report.variants.values() if v["model"] != "true")
+    lines = all(v["x"] is not None for v in report.variants.values() if v["model"] != TRUE_MODEL)
     columns = min(4, len(tasks))
     rows = -(-len(tasks) // columns)
     fig, axes = plt.subplots(rows, columns, figsize=(4.2 * columns, 3.4 * rows), squeeze=False)

@@ -1,7 +1,7 @@
 """Planning: the dynamics interface, the true-model dynamics, CEM over control-point plans, MPCPolicy."""
 
 from mbrl_gym.planning.cem import CEMPlanner, PlanResult
-from mbrl_gym.planning.config import PAPER_PRESETS, PlannerConfig, planner_preset
+from mbrl_gym.planning.config import PAPER_PRESETS, TRUE_MODEL, PlannerConfig, planner_preset
 from mbrl_gym.planning.dynamics import Dynamics, Rollout
 from mbrl_gym.planning.learned import LearnedDynamics
 from mbrl_gym.planning.mpc_policy import MPCPolicy, StepDiagnostics, learned_model_policy, true_model_policy
@@ -20,6 +20,7 @@ __all__ = [
     "Rollout",
     "SimulatorDynamics",
     "StepDiagnostics",
+    "TRUE_MODEL",
     "planner_preset",
     "learned_model_policy",
     "true_model_policy",

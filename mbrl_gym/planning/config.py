@@ -7,6 +7,10 @@ import dataclasses
 from mbrl_gym.common.config import JsonConfig
 from mbrl_gym.envs.task_spec import parse_task_name
 
+# The model that plans with the simulator itself, wherever a model is named by a string (``EvaluationConfig.model``,
+# ``Variant.model``, ``--model``): every other value names a learned model (a path or a kind).
+TRUE_MODEL = "true"
+
 
 @dataclasses.dataclass(frozen=True)
 class PlannerConfig(JsonConfig):
