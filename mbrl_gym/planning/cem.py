@@ -98,7 +98,7 @@ class CEMPlanner:
             mean = elites.mean(0)
             if len(elites) > 1:
                 std = elites.std(0)
-        if best_rewards is None:
+        if best_rewards is None or elite_rewards is None:  # no valid rollout in any iteration
             return PlanResult(mean, torch.zeros(self.grid.n_steps), float("nan"), 0, n_evaluated)
         if cfg.argmax:
             return PlanResult(best_points, best_rewards, best_return, n_valid, n_evaluated)

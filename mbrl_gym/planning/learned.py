@@ -76,12 +76,13 @@ class LearnedDynamics(Dynamics):
         (transfer between walker tasks) if its observation and action sizes match and it has a
         batched reward (``ValueError`` otherwise).
         """
-        device = resolve_device("cpu" if device is None else device)
-        model, meta = load_model(path, device)
+        resolved = resolve_device("cpu" if device is None else device)
+        model, meta = load_model(path, resolved)
         trained_on = meta.get("task")
-        if task is None and trained_on is None:
+        name = task if task is not None else trained_on
+        if name is None:
             raise ValueError(f"the model at {path} does not say which task it was trained for; give the task")
-        spec = get_task_spec(task if task is not None else trained_on)
+        spec = get_task_spec(name)
         if spec.reward is None:
             raise ValueError(
                 f"{spec.name} has no batched reward, so it cannot be planned with; "
@@ -99,7 +100,7 @@ class LearnedDynamics(Dynamics):
             spec.action_low,
             spec.action_high,
             action_substeps=int(meta.get("action_substeps", 1)),
-            device=device,
+            device=resolved,
             task=spec.name,
             **kwargs,
         )
@@ -123,5 +124,6 @@ class LearnedDynamics(Dynamics):
             if not bool(valid.all()):
                 predictions = torch.where(finite, predictions, torch.zeros_like(predictions))
             member_actions = actions.expand(self.n_members, *actions.shape)
-            rewards = self.reward(predictions, member_actions)
+            # The reward is written for NumPy and torch alike; on tensors it returns the tensor itself.
+            rewards = torch.as_tensor(self.reward(predictions, member_actions))
         return Rollout(predictions, rewards, valid)

@@ -85,6 +85,8 @@ class MPCPolicy:
         terminal_value: optional value of the last predicted observation, added to returns.
         seed: seeds the planner's sampling; the same seed gives the same actions.
         tensorboard_log: directory for per-step diagnostics as TensorBoard scalars.
+        env: the environment(s) the policy acts in, for SB3 callbacks that ask for it (``get_env``);
+            see ``bind_env``. None: unbound (``true_model_policy`` binds the envs it plans with).
     """
 
     def __init__(
@@ -95,6 +97,7 @@ class MPCPolicy:
         terminal_value: TerminalValue | None = None,
         seed: int | None = 0,
         tensorboard_log: str | None = None,
+        env: Any = None,
     ):
         self.dynamics: list[Dynamics] = [dynamics] if isinstance(dynamics, Dynamics) else list(dynamics)
         if not self.dynamics:
@@ -133,7 +136,9 @@ class MPCPolicy:
 
         self.num_timesteps = 0
         self.logger = Logger(folder=None, output_formats=[])
-        self.env: Any = None  # set by true_model_policy to the envs whose simulators it plans with
+        self._env: Any = None
+        if env is not None:
+            self.bind_env(env)
 
     # -- SB3 API ------------------------------------------------------------------------------------
 
@@ -189,9 +194,44 @@ class MPCPolicy:
 
     # -- SB3 callbacks that expect an algorithm ---------------------------------------------------
 
+    def bind_env(self, env: Any) -> MPCPolicy:
+        """Bind the environment(s) the policy acts in; returns self.
+
+        Args:
+            env: a Gymnasium env (wrapped in a one-env ``DummyVecEnv``, as SB3 does), or an SB3
+                ``VecEnv`` / Gymnasium vector env. A policy over simulators needs one env per simulator.
+
+        Raises:
+            ValueError: the envs' count or observation size does not match the policy's.
+        """
+        if not hasattr(env, "num_envs"):
+            from stable_baselines3.common.vec_env import DummyVecEnv
+
+            single = env
+            env = DummyVecEnv([lambda: single])
+        bound = len(self.dynamics) > 1 or self.dynamics[0].bound_to_env
+        if bound and env.num_envs != len(self.dynamics):
+            raise ValueError(
+                f"MPCPolicy.bind_env: got {env.num_envs} environment(s) for a policy planning with "
+                f"{len(self.dynamics)} simulator(s); bind the environments the simulators were built from"
+            )
+        shape = getattr(env.observation_space, "shape", None)
+        if shape and shape[-1] != self.obs_dim:
+            raise ValueError(
+                f"MPCPolicy.bind_env: the environment's observations have {shape[-1]} values, the policy's "
+                f"dynamics {self.obs_dim}; bind an environment of the task it plans on"
+            )
+        self._env = env
+        return self
+
+    @property
+    def env(self) -> Any:
+        """The (vectorised) environment bound with ``bind_env``, or None."""
+        return self._env
+
     def get_env(self) -> Any:
         """The (vectorised) environment the policy is bound to, if any; SB3 callbacks ask for it."""
-        return self.env
+        return self._env
 
     def get_vec_normalize_env(self) -> None:
         """SB3's EvalCallback syncs normalisation statistics; a planner has none."""
@@ -215,50 +255,19 @@ class MPCPolicy:
 
     def _act(self, i: int, obs: np.ndarray) -> np.ndarray:
         plan, planner, dynamics = self._plans[i], self.planners[i], self._dynamics_of(i)
-        if plan.last_action is not None and plan.history:
-            observed = float(dynamics.reward(obs.astype(np.float64), plan.last_action.astype(np.float64)))
-            plan.history[-1].observed_reward = observed
-            self._log("mpc/observed_reward", observed)
-            self._log("mpc/reward_discrepancy", plan.history[-1].reward_discrepancy)
-
+        self._record_observed(plan, dynamics, obs)
         replanned, elapsed = False, 0.0
-        if plan.points is None or plan.steps_since_replan >= self.replan_every:
-            started = time.perf_counter()
-            warm = None
-            if plan.points is not None:
-                warm = planner.grid.shifted(plan.points, plan.steps_since_replan * self.control_dt)
-            result = planner.plan(dynamics.start_state(obs), warm)
-            elapsed = time.perf_counter() - started
-            if result.n_valid == 0:
-                warnings.warn(
-                    f"every one of {result.n_evaluated} planned rollouts diverged; keeping the previous plan",
-                    RuntimeWarning,
-                    stacklevel=3,
-                )
-                if plan.points is None:
-                    plan.points = planner.initial_points()
-                    plan.predicted_rewards = torch.zeros(planner.grid.n_steps)
-                else:
-                    plan.points = warm
-            else:
-                if result.n_valid < result.n_evaluated:
-                    warnings.warn(
-                        f"{result.n_evaluated - result.n_valid} of {result.n_evaluated} planned rollouts diverged "
-                        "and were discarded",
-                        RuntimeWarning,
-                        stacklevel=3,
-                    )
-                plan.points, plan.predicted_rewards = result.points, result.predicted_rewards
-                plan.predicted_return, plan.n_valid = result.predicted_return, result.n_valid
-            plan.steps_since_replan = 0
+        points, predicted = plan.points, plan.predicted_rewards
+        if points is None or predicted is None or plan.steps_since_replan >= self.replan_every:
+            points, predicted, elapsed = self._replan(plan, planner, dynamics, obs)
             replanned = True
 
         offset_s = plan.steps_since_replan * self.control_dt
-        action = planner.grid.at(plan.points, offset_s).numpy()
+        action = planner.grid.at(points, offset_s).numpy()
         action = np.clip(np.nan_to_num(action, nan=0.0), self.action_space.low, self.action_space.high)
-        step_index = min(int((offset_s + 1e-9) // dynamics.dt), len(plan.predicted_rewards) - 1)
+        step_index = min(int((offset_s + 1e-9) // dynamics.dt), len(predicted) - 1)
         diag = StepDiagnostics(
-            predicted_reward=float(plan.predicted_rewards[step_index]),
+            predicted_reward=float(predicted[step_index]),
             predicted_return=plan.predicted_return,
             planning_time_s=elapsed,
             replanned=replanned,
@@ -273,6 +282,51 @@ class MPCPolicy:
         plan.steps_since_replan += 1
         plan.last_action = action.astype(np.float32)
         return plan.last_action
+
+    def _record_observed(self, plan: _EnvPlan, dynamics: Dynamics, obs: np.ndarray) -> None:
+        """The reward of the last executed step, now that its next observation is known."""
+        if plan.last_action is not None and plan.history:
+            observed = float(dynamics.reward(obs.astype(np.float64), plan.last_action.astype(np.float64)))
+            plan.history[-1].observed_reward = observed
+            self._log("mpc/observed_reward", observed)
+            self._log("mpc/reward_discrepancy", plan.history[-1].reward_discrepancy)
+
+    def _replan(
+        self, plan: _EnvPlan, planner: CEMPlanner, dynamics: Dynamics, obs: np.ndarray
+    ) -> tuple[torch.Tensor, torch.Tensor, float]:
+        """Plan again from ``obs``, warm-started from the shifted current plan; returns the plan's points,
+        its predicted rewards per dynamics step and the planning wall time. Where every rollout diverged
+        the (shifted) previous plan is kept."""
+        started = time.perf_counter()
+        warm = None
+        if plan.points is not None:
+            warm = planner.grid.shifted(plan.points, plan.steps_since_replan * self.control_dt)
+        result = planner.plan(dynamics.start_state(obs), warm)
+        elapsed = time.perf_counter() - started
+        # stacklevel 4: the warning points at the caller of predict (_replan <- _act <- predict <- caller).
+        if result.n_valid == 0:
+            warnings.warn(
+                f"every one of {result.n_evaluated} planned rollouts diverged; keeping the previous plan",
+                RuntimeWarning,
+                stacklevel=4,
+            )
+            if warm is None or plan.predicted_rewards is None:
+                plan.points = planner.initial_points()
+                plan.predicted_rewards = torch.zeros(planner.grid.n_steps)
+            else:
+                plan.points = warm
+        else:
+            if result.n_valid < result.n_evaluated:
+                warnings.warn(
+                    f"{result.n_evaluated - result.n_valid} of {result.n_evaluated} planned rollouts diverged "
+                    "and were discarded",
+                    RuntimeWarning,
+                    stacklevel=4,
+                )
+            plan.points, plan.predicted_rewards = result.points, result.predicted_rewards
+            plan.predicted_return, plan.n_valid = result.predicted_return, result.n_valid
+        plan.steps_since_replan = 0
+        return plan.points, plan.predicted_rewards, elapsed
 
     def _log(self, tag: str, value: float | None) -> None:
         if value is None:
@@ -322,14 +376,7 @@ def true_model_policy(
     spec = bases[0].spec_task
     config = planner_preset(spec.name) if config is None else config
     dynamics = [SimulatorDynamics(b, dt=config.dynamics_dt, n_threads=n_threads) for b in bases]
-    policy = MPCPolicy(dynamics, config, bases[0].control_dt, terminal_value, seed, tensorboard_log)
-    if hasattr(env, "envs"):
-        policy.env = env
-    else:
-        from stable_baselines3.common.vec_env import DummyVecEnv
-
-        policy.env = DummyVecEnv([lambda: env])
-    return policy
+    return MPCPolicy(dynamics, config, bases[0].control_dt, terminal_value, seed, tensorboard_log, env=env)
 
 
 def learned_model_policy(
@@ -363,9 +410,10 @@ def learned_model_policy(
     else:
         dynamics = LearnedDynamics.from_checkpoint(model, task=task, device=device, seed=0 if seed is None else seed)
     if config is None:
-        if (task or dynamics.task) is None:
+        preset_task = task or dynamics.task
+        if preset_task is None:
             raise ValueError("give the planner config or the task whose Table 1 preset to use")
-        config = planner_preset(task or dynamics.task)
+        config = planner_preset(preset_task)
     if control_dt is None:  # only None: a 0 passed in must be refused, not replaced by the default
         data_dt = dynamics.dt / dynamics.action_substeps
         control_dt = data_dt if config.replan_interval_s is None else config.replan_interval_s

@@ -75,7 +75,7 @@ class LearnedModelEnv(gym.Env[np.ndarray, np.ndarray]):
             raise ValueError(f"max_episode_steps must be a positive integer or None, got {max_episode_steps!r}")
         self.max_episode_steps = spec.episode_steps(model.dt) if max_episode_steps is None else max_episode_steps
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (spec.obs_dim,), np.float32)
-        self.action_space = gym.spaces.Box(spec.action_low, spec.action_high, dtype=np.float32)
+        self.action_space: gym.spaces.Box = gym.spaces.Box(spec.action_low, spec.action_high, dtype=np.float32)
         self._obs: np.ndarray | None = None
         self._member = 0
         self._steps = 0
@@ -89,10 +89,13 @@ class LearnedModelEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
-        if self.real_env is not None:
-            obs, _ = self.real_env.reset(seed=None if seed is None else int(self.np_random.integers(2**31)))
-        else:
-            obs = self.start_observations[self.np_random.integers(len(self.start_observations))]
+        starts, real_env = self.start_observations, self.real_env
+        if starts is not None:
+            obs = starts[self.np_random.integers(len(starts))]
+        elif real_env is not None:
+            obs, _ = real_env.reset(seed=None if seed is None else int(self.np_random.integers(2**31)))
+        else:  # the constructor takes exactly one of them
+            raise RuntimeError("LearnedModelEnv has neither start observations nor a real env")
         self._obs = np.asarray(obs, dtype=np.float32).copy()
         self._member = int(self.np_random.integers(self.model.n_members))
         self._generator.manual_seed(int(self.np_random.integers(2**62)))

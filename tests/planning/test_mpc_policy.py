@@ -177,3 +177,20 @@ def test_diagnostics_stay_bounded_in_a_loop_that_never_starts_an_episode(monkeyp
     # The kept steps are the latest: every one still got its observed reward but the newest.
     history = policy.diagnostics()
     assert [d.observed_reward is None for d in history] == [False] * 24 + [True]
+
+
+def test_bind_env_checks_the_envs_and_env_is_read_only():
+    venv = DummyVecEnv([lambda: make_env(0.5) for _ in range(2)])
+    policy = true_model_policy(venv, SMALL, seed=0)
+    assert policy.env is venv and policy.get_env() is venv
+    with pytest.raises(ValueError, match=r"got 1 environment\(s\) for a policy planning with 2 simulator\(s\)"):
+        policy.bind_env(make_env(0.5))
+    with pytest.raises(AttributeError):
+        policy.env = venv  # bound through bind_env or the constructor only
+    # A learned (shared) model serves any number of envs; a plain env is wrapped as SB3 does.
+    shared = MPCPolicy(PointDynamics(), SMALL, control_dt=0.05)
+    assert shared.env is None
+    with pytest.raises(ValueError, match="observations have 5 values, the policy's dynamics 1"):
+        shared.bind_env(make_env(0.5))
+    single = true_model_policy(make_env(0.5), SMALL)
+    assert isinstance(single.env, DummyVecEnv) and single.env.num_envs == 1
