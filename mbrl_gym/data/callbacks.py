@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import io
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -19,7 +18,7 @@ from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 
 from mbrl_gym.common.io import atomic_write_bytes, atomic_write_json
 from mbrl_gym.data.episode import Episode
-from mbrl_gym.data.schedule import check_snapshot_steps, snapshot_schedule
+from mbrl_gym.data.schedule import SnapshotInfo, check_snapshot_steps, snapshot_schedule
 
 
 def save_model_atomic(model: BaseAlgorithm, path: str | Path) -> Path:
@@ -29,31 +28,6 @@ def save_model_atomic(model: BaseAlgorithm, path: str | Path) -> Path:
     path = Path(path)
     atomic_write_bytes(path, buffer.getvalue())
     return path
-
-
-@dataclass(frozen=True)
-class SnapshotInfo:
-    """One saved policy.
-
-    Attributes:
-        index: 0, 1, ... in the order taken.
-        timestep: environment steps (over all envs) the policy had trained on.
-        mean_return: mean undiscounted return of the last ``n_episodes`` finished training episodes
-            (SB3's Monitor), NaN if none had finished.
-        mean_score: the same as a normalised score, mean of return x 1000 / episode length.
-        n_episodes: how many training episodes the means cover.
-        path: the ``.zip``, loadable with the algorithm's ``load``.
-    """
-
-    index: int
-    timestep: int
-    mean_return: float
-    mean_score: float
-    n_episodes: int
-    path: str
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
 
 
 def training_return(model: BaseAlgorithm, window: int) -> tuple[float, float, int]:
@@ -122,6 +96,7 @@ class SnapshotCallback(BaseCallback):
             if self.targets[-1] > total:
                 raise ValueError(f"snapshot at timestep {self.targets[-1]} is after the end of training ({total})")
         else:
+            assert self.n_snapshots is not None  # __init__ takes exactly one of timesteps and n_snapshots
             self.targets = snapshot_schedule(
                 total, self.n_snapshots, self.first_timestep, granularity=snapshot_granularity(self.model), start=start
             )
@@ -175,7 +150,7 @@ class TransitionLogger(BaseCallback):
         self.chunk_steps = int(chunk_steps)
         self._steps: list[dict[str, Any]] = []
         self._chunks: list[dict[str, np.ndarray]] = []
-        self._episode: np.ndarray | None = None  # per env: index of its current episode
+        self._episode = np.zeros(0, dtype=np.int64)  # per env: index of its current episode (none before learn)
         self._next_episode = 0
         self._prev_state: list[np.ndarray | None] = []
 
@@ -183,7 +158,7 @@ class TransitionLogger(BaseCallback):
 
     def _on_training_start(self) -> None:
         n_envs = self.training_env.num_envs
-        if self._episode is None:
+        if len(self._episode) == 0:
             self._episode = np.full(n_envs, -1, dtype=np.int64)
             self._prev_state = [None] * n_envs
         starts = np.asarray(self.model._last_episode_starts, dtype=bool)
@@ -215,9 +190,10 @@ class TransitionLogger(BaseCallback):
             "episode": self._episode.copy(),
             "timestep": self.num_timesteps,
         }
-        if all(s is not None for s in states + next_states):
-            step["states"] = np.stack(states)
-            step["next_states"] = np.stack(next_states)
+        known = [s for s in states if s is not None], [s for s in next_states if s is not None]
+        if len(known[0]) == len(known[1]) == len(dones):
+            step["states"] = np.stack(known[0])
+            step["next_states"] = np.stack(known[1])
         for key in self.info_keys:
             if all(key in info for info in infos):
                 step[key] = np.asarray([info[key] for info in infos], dtype=np.float64)
@@ -275,7 +251,8 @@ class TransitionLogger(BaseCallback):
     def save_npz(self, path: str | Path) -> None:
         """Write ``transitions`` to an ``.npz`` (atomically)."""
         buffer = io.BytesIO()
-        np.savez(buffer, **self.transitions())
+        arrays: dict[str, Any] = self.transitions()
+        np.savez(buffer, **arrays)
         atomic_write_bytes(path, buffer.getvalue())
 
     def clear(self) -> None:

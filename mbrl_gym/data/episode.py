@@ -63,7 +63,7 @@ class Episode:
     # -- .npz chunks (collection writes one per episode, atomically) ---------------------------------
 
     def to_npz_bytes(self) -> bytes:
-        arrays = {
+        arrays: dict[str, Any] = {
             "observations": self.observations,
             "actions": self.actions,
             "rewards": self.rewards,

@@ -13,7 +13,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -25,7 +24,7 @@ import numpy as np
 
 from mbrl_gym.common.timesteps import multiple_of
 from mbrl_gym.data.episode import Episode
-from mbrl_gym.data.minari_io import METADATA_KEY
+from mbrl_gym.data.minari_io import METADATA_KEY, open_minari
 from mbrl_gym.data.windows import Transitions, WindowSet, windows_to_transitions
 
 DEFAULT_TEST_FRACTION = 0.2
@@ -133,7 +132,12 @@ class EpisodeDataset(Sequence[Episode]):
 
     @property
     def episode_ids(self) -> list[int]:
-        return [int(e.id) for e in self.episodes]
+        ids = []
+        for episode in self.episodes:
+            if episode.id is None:
+                raise ValueError("an EpisodeDataset's episodes need ids (their index in the dataset); one has id None")
+            ids.append(int(episode.id))
+        return ids
 
     @property
     def num_steps(self) -> int:
@@ -250,9 +254,9 @@ class EpisodeDataset(Sequence[Episode]):
             if control_dt is None:
                 control_dt = getattr(base, "control_dt", None)
             if obs_dim is None:
-                obs_dim = int(np.prod(target.observation_space.shape))
+                obs_dim = _flat_size(target.observation_space, f"{what}'s observation space")
             if action_dim is None:
-                action_dim = int(np.prod(target.action_space.shape))
+                action_dim = _flat_size(target.action_space, f"{what}'s action space")
         elif isinstance(target, (TaskSpec, str)):
             spec = get_task_spec(target) if isinstance(target, str) else target
             what = f"task {spec.name}"
@@ -336,81 +340,6 @@ def load_episodes(
     return data.filter(snapshots)
 
 
-def open_minari(source: Any):
-    """``(MinariDataset, folder)`` for any ``source`` ``load_episodes`` takes, with clear errors."""
-    from minari.dataset.minari_dataset import MinariDataset
-
-    if isinstance(source, MinariDataset):
-        return source, Path(source.storage.data_path).parent
-    data_path = _find_data_path(source)
-    metadata_file = data_path / "metadata.json"
-    try:
-        metadata = json.loads(metadata_file.read_text())
-    except json.JSONDecodeError as error:
-        raise ValueError(f"{metadata_file} is corrupt (not valid JSON: {error})") from None
-    if metadata.get("data_format", "hdf5") == "hdf5":
-        _check_hdf5(data_path / "main_data.hdf5")
-    try:
-        dataset = MinariDataset(data_path)
-    except (ValueError, KeyError, OSError, TypeError, AssertionError) as error:
-        raise ValueError(
-            f"{data_path.parent} is not a readable Minari dataset ({type(error).__name__}: {error})"
-        ) from None
-    return dataset, data_path.parent
-
-
-def _find_data_path(source: Any) -> Path:
-    from minari.storage.datasets_root_dir import get_dataset_path
-
-    path = Path(source).expanduser()
-    if path.is_file():
-        path = path.parent
-    if path.is_dir():
-        progress = path / "progress.json"
-        if progress.exists():  # a collect folder names its dataset
-            try:
-                relative = json.loads(progress.read_text()).get("dataset_path")
-            except json.JSONDecodeError as error:
-                raise ValueError(f"{progress} is corrupt (not valid JSON: {error})") from None
-            if not relative:
-                raise ValueError(f"{path} is a collection that has not finished writing its dataset; rerun collect")
-            path = path / relative
-        if (path / "data" / "metadata.json").exists():
-            return path / "data"
-        if (path / "metadata.json").exists():
-            return path
-        found = sorted(p.parent for p in path.rglob("data/metadata.json"))
-        if len(found) == 1:
-            return found[0]
-        if found:
-            names = ", ".join(str(p.parent.relative_to(path)) for p in found)
-            raise ValueError(f"{path} holds several Minari datasets ({names}); name one")
-        raise ValueError(f"{path} holds no Minari dataset (no data/metadata.json)")
-    if isinstance(source, str) and not source.endswith((".hdf5", ".json")):
-        candidate = get_dataset_path(source) / "data"
-        if (candidate / "metadata.json").exists():
-            return candidate
-        raise FileNotFoundError(
-            f"no dataset {source!r}: neither a path nor a Minari id under {get_dataset_path()} "
-            "(set MINARI_DATASETS_PATH or pass the dataset's folder)"
-        )
-    raise FileNotFoundError(f"no dataset at {path}")
-
-
-def _check_hdf5(file: Path) -> None:
-    import h5py
-
-    if not file.exists():
-        raise ValueError(f"{file} is missing: the dataset's data file was never written or was deleted")
-    if file.stat().st_size == 0:
-        raise ValueError(f"{file} is empty (0 bytes): the dataset holds no data")
-    try:
-        with h5py.File(file, "r") as handle:
-            handle.keys()
-    except OSError as error:
-        raise ValueError(f"{file} is corrupt (not a readable HDF5 file: {error})") from None
-
-
 def _episode(raw: dict[str, Any], attrs: dict[str, Any], info: DatasetInfo) -> Episode:
     steps = len(raw["rewards"])
     infos = {k: v for k, v in _flatten(raw.get("infos") or {}).items() if len(v) in (steps, steps + 1)}
@@ -434,6 +363,12 @@ def _episode(raw: dict[str, Any], attrs: dict[str, Any], info: DatasetInfo) -> E
         snapshot_step=None if snapshot_step is None else int(snapshot_step),
         metadata=extra,
     )
+
+
+def _flat_size(space: gym.Space, what: str) -> int:
+    if space.shape is None:
+        raise ValueError(f"{what} ({type(space).__name__}) has no shape; the data holds flat arrays")
+    return int(np.prod(space.shape))
 
 
 def _flatten(infos: dict[str, Any], prefix: str = "") -> dict[str, np.ndarray]:

@@ -13,6 +13,7 @@ from typing import Any
 
 import gymnasium as gym
 
+from mbrl_gym.data.collection_state import collection_dataset_path
 from mbrl_gym.data.episode import Episode
 
 # Key of mbrl_gym's own block in a dataset's metadata.json.
@@ -96,7 +97,8 @@ def _episode_attrs(episode: Episode) -> dict[str, Any]:
     attrs: dict[str, Any] = {}
     if episode.snapshot is not None:
         attrs["snapshot"] = int(episode.snapshot)
-        attrs["snapshot_step"] = int(episode.snapshot_step)
+        if episode.snapshot_step is not None:
+            attrs["snapshot_step"] = int(episode.snapshot_step)
     for key, value in episode.metadata.items():
         if isinstance(value, (bool, int, float, str)):
             attrs[key] = value
@@ -125,3 +127,70 @@ def _json_default(value: Any) -> Any:
     if isinstance(value, (Path, set, tuple)):
         return str(value) if isinstance(value, Path) else list(value)
     raise TypeError(f"cannot store {type(value).__name__} in dataset metadata")
+
+
+def open_minari(source: Any):
+    """``(MinariDataset, folder)`` for any ``source`` ``load_episodes`` takes, with clear errors."""
+    from minari.dataset.minari_dataset import MinariDataset
+
+    if isinstance(source, MinariDataset):
+        return source, Path(source.storage.data_path).parent
+    data_path = _find_data_path(source)
+    metadata_file = data_path / "metadata.json"
+    try:
+        metadata = json.loads(metadata_file.read_text())
+    except json.JSONDecodeError as error:
+        raise ValueError(f"{metadata_file} is corrupt (not valid JSON: {error})") from None
+    if metadata.get("data_format", "hdf5") == "hdf5":
+        _check_hdf5(data_path / "main_data.hdf5")
+    try:
+        dataset = MinariDataset(data_path)
+    except (ValueError, KeyError, OSError, TypeError, AssertionError) as error:
+        raise ValueError(
+            f"{data_path.parent} is not a readable Minari dataset ({type(error).__name__}: {error})"
+        ) from None
+    return dataset, data_path.parent
+
+
+def _find_data_path(source: Any) -> Path:
+    from minari.storage.datasets_root_dir import get_dataset_path
+
+    path = Path(source).expanduser()
+    if path.is_file():
+        path = path.parent
+    if path.is_dir():
+        path = collection_dataset_path(path) or path  # a collect folder names its dataset
+        if (path / "data" / "metadata.json").exists():
+            return path / "data"
+        if (path / "metadata.json").exists():
+            return path
+        found = sorted(p.parent for p in path.rglob("data/metadata.json"))
+        if len(found) == 1:
+            return found[0]
+        if found:
+            names = ", ".join(str(p.parent.relative_to(path)) for p in found)
+            raise ValueError(f"{path} holds several Minari datasets ({names}); name one")
+        raise ValueError(f"{path} holds no Minari dataset (no data/metadata.json)")
+    if isinstance(source, str) and not source.endswith((".hdf5", ".json")):
+        candidate = get_dataset_path(source) / "data"
+        if (candidate / "metadata.json").exists():
+            return candidate
+        raise FileNotFoundError(
+            f"no dataset {source!r}: neither a path nor a Minari id under {get_dataset_path()} "
+            "(set MINARI_DATASETS_PATH or pass the dataset's folder)"
+        )
+    raise FileNotFoundError(f"no dataset at {path}")
+
+
+def _check_hdf5(file: Path) -> None:
+    import h5py
+
+    if not file.exists():
+        raise ValueError(f"{file} is missing: the dataset's data file was never written or was deleted")
+    if file.stat().st_size == 0:
+        raise ValueError(f"{file} is empty (0 bytes): the dataset holds no data")
+    try:
+        with h5py.File(file, "r") as handle:
+            handle.keys()
+    except OSError as error:
+        raise ValueError(f"{file} is corrupt (not a readable HDF5 file: {error})") from None

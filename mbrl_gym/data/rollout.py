@@ -53,7 +53,7 @@ def record_episode(
         import torch
 
         torch.manual_seed(action_seed)
-    low, high = env.action_space.low, env.action_space.high
+    low, high = _action_bounds(env)
     started = time.perf_counter()
     obs, _ = env.reset(seed=seed)
     observations, actions, rewards, terms, truncs, states = [obs], [], [], [], [], []
@@ -99,3 +99,10 @@ def record_episode(
         seed=int(seed),
         metadata=metadata,
     )
+
+
+def _action_bounds(env: gym.Env) -> tuple[np.ndarray, np.ndarray]:
+    space = env.action_space
+    if not isinstance(space, gym.spaces.Box):
+        raise TypeError(f"record_episode needs a Box action space (for its bounds), got {type(space).__name__}")
+    return space.low, space.high

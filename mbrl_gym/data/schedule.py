@@ -1,13 +1,53 @@
-"""When to take policy snapshots during training."""
+"""When to take policy snapshots during training, and what each one records (``SnapshotInfo``).
+
+Light on purpose (no SB3 or torch at import), so readers of a collection's records need neither."""
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import asdict, dataclass, fields
+from typing import Any, TypeVar
 
 # The default first snapshot comes after this fraction of training: early enough that the dataset holds
 # near-random behaviour (the paper's "dataset 0"), late enough that it is one whole training episode or more.
 FIRST_SNAPSHOT_FRACTION = 0.02
+
+_S = TypeVar("_S", bound="SnapshotInfo")
+
+
+@dataclass(frozen=True)
+class SnapshotInfo:
+    """One saved policy.
+
+    Attributes:
+        index: 0, 1, ... in the order taken.
+        timestep: environment steps (over all envs) the policy had trained on.
+        mean_return: mean undiscounted return of the last ``n_episodes`` finished training episodes
+            (SB3's Monitor), NaN if none had finished.
+        mean_score: the same as a normalised score, mean of return x 1000 / episode length.
+        n_episodes: how many training episodes the means cover.
+        path: the ``.zip``, loadable with the algorithm's ``load``.
+    """
+
+    index: int
+    timestep: int
+    mean_return: float
+    mean_score: float
+    n_episodes: int
+    path: str
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls: type[_S], data: dict[str, Any]) -> _S:
+        """The record ``to_dict`` wrote; ``ValueError`` naming the missing or unknown fields otherwise."""
+        names = [f.name for f in fields(cls)]
+        if not isinstance(data, dict) or set(data) != set(names):
+            got = sorted(data) if isinstance(data, dict) else type(data).__name__
+            raise ValueError(f"a {cls.__name__} record has the fields {names}, got {got}")
+        return cls(**data)
 
 
 def snapshot_schedule(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
@@ -50,13 +51,15 @@ class RecordSimState(gym.Wrapper):
 
     def __init__(self, env: gym.Env):
         super().__init__(env)
-        if not callable(getattr(env.unwrapped, "get_state", None)):
+        get_state = getattr(env.unwrapped, "get_state", None)
+        if not callable(get_state):
             raise TypeError(f"{env.unwrapped!r} has no get_state(); RecordSimState needs a simulator state")
+        self._get_state: Callable[[], np.ndarray] = get_state
 
     def reset(self, **kwargs: Any):
         obs, info = self.env.reset(**kwargs)
-        return obs, {**info, "state": self.env.unwrapped.get_state()}
+        return obs, {**info, "state": self._get_state()}
 
     def step(self, action: Any):
         obs, reward, terminated, truncated, info = self.env.step(action)
-        return obs, reward, terminated, truncated, {**info, "state": self.env.unwrapped.get_state()}
+        return obs, reward, terminated, truncated, {**info, "state": self._get_state()}

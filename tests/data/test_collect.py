@@ -13,7 +13,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 import mbrl_gym.data.collection as collect_module
 from mbrl_gym.cli import main
-from mbrl_gym.data import CollectConfig, collect, derive_seed, load_episodes, plan_collection
+from mbrl_gym.data import CollectConfig, Collector, collect, derive_seed, load_episodes, plan_collection
 
 from .conftest import TINY, tiny_config
 
@@ -170,6 +170,67 @@ def test_a_run_killed_in_training_and_in_rollouts_resumes_to_the_same_dataset(ti
     reference_last = SAC.load(reference.out_dir / reference.snapshots[-1]["path"]).policy.state_dict()
     assert all(torch.equal(last[k], reference_last[k]) for k in last)
     assert not (out / "checkpoint" / "state_0.pkl").exists()  # only the last checkpoint is kept
+
+
+class CountingCollector(Collector):
+    """Records each hook call, then does what the hook does."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.calls = []
+
+    def _train_to(self, index):
+        self.calls.append(("train", index))
+        return super()._train_to(index)
+
+    def _roll_out(self, index, episodes):
+        self.calls.append(("roll out", index, list(episodes)))
+        super()._roll_out(index, episodes)
+
+    def _write_datasets(self):
+        self.calls.append(("write",))
+        super()._write_datasets()
+
+    def _summarise(self):
+        self.calls.append(("summarise",))
+        return super()._summarise()
+
+
+def test_the_collector_calls_its_hooks_for_the_unfinished_work_only(tiny_collection, tmp_path):
+    config, reference = tiny_collection
+    out = tmp_path / "copy"
+    shutil.copytree(reference.out_dir, out)
+    (out / "episodes" / "snapshot_1" / "episode_0002.npz").unlink()
+    collector = CountingCollector(config, out, progress=False, log=None)
+    result = collector.run()
+    assert collector.calls == [("roll out", 1, [2]), ("summarise",)]
+    assert result.summary == reference.summary  # the episode is recorded again exactly
+
+
+class StandStill:
+    def predict(self, observation, state=None, episode_start=None, deterministic=False):
+        return np.zeros(1, dtype=np.float32), None
+
+
+class StandStillAtTheEnd(Collector):
+    """Rolls the last snapshot out with a policy that does nothing."""
+
+    def _policy(self, index):
+        return StandStill() if index == len(self.plan.snapshot_steps) - 1 else super()._policy(index)
+
+
+def test_a_collector_subclass_changes_the_rollout_policy_through_its_hook(tiny_collection, tmp_path):
+    config, reference = tiny_collection
+    out = tmp_path / "still"
+    shutil.copytree(reference.out_dir, out)
+    shutil.rmtree(out / "episodes" / "snapshot_2")
+    progress = json.loads((out / "progress.json").read_text())
+    (out / "progress.json").write_text(json.dumps({**progress, "dataset_path": None}))  # killed before the dataset
+    StandStillAtTheEnd(config, out, progress=False, log=None).run()
+    data, original = load_episodes(out), load_episodes(reference.out_dir)
+    assert all(not episode.actions.any() for episode in data.filter(snapshots=2))
+    assert original.filter(snapshots=2)[0].actions.any()
+    assert_same_episodes(data.filter(snapshots=[0, 1]), original.filter(snapshots=[0, 1]))
 
 
 def test_a_rerun_with_another_config_is_refused_by_field(tiny_collection):
