@@ -16,11 +16,12 @@ import numpy as np
 
 if TYPE_CHECKING:
     import torch
+    from typing_extensions import TypeIs  # typing.TypeIs from Python 3.13; only read by type checkers
 
 Array = Union[np.ndarray, "torch.Tensor"]
 
 
-def is_tensor(x: Any) -> bool:
+def is_tensor(x: Any) -> TypeIs[torch.Tensor]:
     """True for a torch tensor. Never imports torch: without it loaded no tensor can exist."""
     torch = sys.modules.get("torch")
     return torch is not None and isinstance(x, torch.Tensor)

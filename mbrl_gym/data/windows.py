@@ -1,10 +1,14 @@
 """Batches for model training: transitions and contiguous sub-trajectories, optionally subsampled in time.
 
-A model step may span ``k`` control steps (``subsample=k``): observations are taken every k-th step and
-the k actions applied in between are kept as a ``[k, action_dim]`` block per model step, so a model (and
-the planner using it) sees exactly the controls that took one observation to the next. With ``k = 1``
-the block has one row. A model that takes one action per step can use ``actions[..., 0, :]`` (the
-zero-order hold a planner replanning every model step applies) or flatten the block to ``k * action_dim``.
+The one subsampling rule of the package lives here. A model step may span ``k`` control steps
+(``subsample=k``): an episode of T control steps has T // k model steps (the remainder is dropped),
+observations are taken every k-th step, and the k actions applied in between form a
+``[k, action_dim]`` block per model step (``subsample_indices``). ``WindowSet`` keeps the blocks, so
+the k controls (and their rewards) that took one observation to the next stay visible; with
+``k = 1`` the block has one row. The dynamics models take one action per model step, the block's mean
+(``model_actions``), and the planner feeds them the same mean (``LearnedDynamics.action_substeps``).
+Windows of H model steps start at every ``stride``-th model step of each episode with H steps left
+(``window_starts``); the loader, the trainer's sampler and the test metrics all enumerate them so.
 """
 
 from __future__ import annotations
@@ -15,6 +19,55 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mbrl_gym.data.episode import Episode
+
+
+def subsample_indices(n_steps: int, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Where the model steps of an episode are, at k control steps per model step.
+
+    Args:
+        n_steps: T, the episode's control steps (it has T + 1 observations).
+        k: control steps per model step.
+
+    Returns:
+        The observation rows ``[M + 1]`` (0, k, ..., M k) and the control-step blocks ``[M, k]`` of
+        each model step, M = T // k (the last ``T % k`` steps belong to no model step).
+    """
+    if k < 1:
+        raise ValueError(f"subsampling factor must be >= 1, got {k}")
+    model_steps = n_steps // k
+    return np.arange(model_steps + 1) * k, np.arange(model_steps * k).reshape(model_steps, k)
+
+
+def model_actions(blocks: np.ndarray) -> np.ndarray:
+    """The action a dynamics model takes per model step: the mean of its block ``[..., k, A] -> [..., A]``."""
+    return blocks.mean(axis=-2)
+
+
+def window_starts(model_steps: Sequence[int] | np.ndarray, horizon: int, stride: int = 1) -> np.ndarray:
+    """Every window of ``horizon`` model steps inside the episodes, as ``[N, 2]`` (episode position, start).
+
+    Episode by episode in the order given, starts ascending; a window starting at model step s reads
+    observations s..s+H and actions s..s+H-1. Episodes shorter than the horizon give none.
+
+    Args:
+        model_steps: each episode's number of model steps (actions).
+        horizon: H, model steps per window.
+        stride: model steps between consecutive starts within an episode.
+    """
+    rows = [
+        np.stack([np.full(len(starts), position), starts], axis=1)
+        for position, steps in enumerate(model_steps)
+        for starts in [np.arange(0, int(steps) - horizon + 1, stride)]
+    ]
+    return np.concatenate(rows).astype(np.int64) if rows else np.zeros((0, 2), np.int64)
+
+
+def concat_offsets(model_steps: Sequence[int] | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Where each episode begins once all are concatenated: in the observations (M_i + 1 rows each)
+    and in the steps (M_i rows each)."""
+    steps = np.asarray(model_steps, dtype=np.int64)
+    starts = np.zeros(1, np.int64)
+    return np.concatenate([starts, np.cumsum(steps + 1)[:-1]]), np.concatenate([starts, np.cumsum(steps)[:-1]])
 
 
 @dataclass
@@ -51,6 +104,11 @@ class Windows:
     def states(self) -> np.ndarray | None:
         """Simulator states ``[B, H + 1, state_size]`` where the dataset has them."""
         return self.obs_infos.get("state")
+
+    @property
+    def model_actions(self) -> np.ndarray:
+        """``[B, H, action_dim]``: the action a dynamics model takes per model step (each block's mean)."""
+        return model_actions(self.actions)
 
     def to_torch(self, device: str = "cpu", dtype=None) -> dict:
         """The arrays as torch tensors (floating ones as ``dtype``, default float32), keyed by field name;
@@ -106,12 +164,18 @@ class Transitions:
     def next_states(self) -> np.ndarray | None:
         return self.next_obs_infos.get("state")
 
+    @property
+    def model_actions(self) -> np.ndarray:
+        """``[N, action_dim]``: the action a dynamics model takes per model step (each block's mean)."""
+        return model_actions(self.actions)
+
 
 class WindowSet:
     """Every sub-trajectory of ``horizon`` model steps of some episodes, gathered on demand.
 
-    The episodes are concatenated once; ``get`` and ``sample`` gather windows by index, so the
-    set itself costs one copy of the data however many windows overlap.
+    The episodes are subsampled to the model step and concatenated once; ``get`` and ``sample``
+    gather windows by index, so the set itself costs one copy of the data however many windows
+    overlap.
 
     Args:
         episodes: the episodes.
@@ -127,29 +191,33 @@ class WindowSet:
         if not episodes:
             raise ValueError("no episodes to take windows from")
         self.horizon, self.subsample, self.stride = int(horizon), int(subsample), int(stride)
-        k = self.subsample
-        self._obs = np.concatenate([e.observations for e in episodes])
-        self._actions = np.concatenate([e.actions for e in episodes])
-        self._rewards = np.concatenate([e.rewards for e in episodes])
-        self._terminations = np.concatenate([e.terminations for e in episodes])
-        self._truncations = np.concatenate([e.truncations for e in episodes])
-        lengths = np.array([len(e) for e in episodes])
-        self._obs_offset = np.concatenate([[0], np.cumsum(lengths + 1)[:-1]])
-        self._act_offset = np.concatenate([[0], np.cumsum(lengths)[:-1]])
-        self._step_infos, self._obs_infos = _common_infos(episodes)
+        layout = [subsample_indices(len(e), self.subsample) for e in episodes]
+        step_keys, obs_keys = _common_info_keys(episodes)
+
+        def per_observation(arrays: Sequence[np.ndarray]) -> np.ndarray:
+            return np.concatenate([np.asarray(a)[rows] for a, (rows, _) in zip(arrays, layout, strict=True)])
+
+        def per_step(arrays: Sequence[np.ndarray], last: bool = False) -> np.ndarray:
+            # Flags belong to a model step's last control step; everything else keeps its k rows.
+            blocks = [b[:, -1] if last else b for _, b in layout]
+            return np.concatenate([np.asarray(a)[b] for a, b in zip(arrays, blocks, strict=True)])
+
+        self._obs = per_observation([e.observations for e in episodes])
+        self._actions = per_step([e.actions for e in episodes])
+        self._rewards = per_step([e.rewards for e in episodes])
+        self._terminations = per_step([e.terminations for e in episodes], last=True)
+        self._truncations = per_step([e.truncations for e in episodes], last=True)
+        self._step_infos = {key: per_step([e.infos[key] for e in episodes]) for key in step_keys}
+        self._obs_infos = {key: per_observation([e.infos[key] for e in episodes]) for key in obs_keys}
+        model_steps = np.array([len(blocks) for _, blocks in layout])
+        self._obs_offset, self._step_offset = concat_offsets(model_steps)
         self._episode_ids = np.array([-1 if e.id is None else e.id for e in episodes])
         self._snapshots = np.array([-1 if e.snapshot is None else e.snapshot for e in episodes])
-        rows = []
-        for position, length in enumerate(lengths):
-            model_steps = int(length) // k
-            starts = np.arange(0, model_steps - self.horizon + 1, self.stride)
-            rows.append(np.stack([np.full(len(starts), position), starts], axis=1))
-        self._index = np.concatenate(rows).astype(np.int64) if rows else np.zeros((0, 2), np.int64)
+        self._index = window_starts(model_steps, self.horizon, self.stride)
         if len(self._index) == 0:
-            longest = int(lengths.max()) // k
             raise ValueError(
-                f"no window of {self.horizon} model steps fits: the longest episode has {longest} model steps "
-                f"(subsample={k}); use a shorter horizon or less subsampling"
+                f"no window of {self.horizon} model steps fits: the longest episode has {int(model_steps.max())} "
+                f"model steps (subsample={self.subsample}); use a shorter horizon or less subsampling"
             )
 
     def __len__(self) -> int:
@@ -159,21 +227,15 @@ class WindowSet:
         """The windows at ``rows`` (indices into this set)."""
         index = self._index[rows]
         position, start = index[:, 0], index[:, 1]
-        h, k = self.horizon, self.subsample
-        obs_idx = self._obs_offset[position][:, None] + (start[:, None] + np.arange(h + 1)) * k
-        act_idx = (
-            self._act_offset[position][:, None, None]
-            + (start[:, None, None] + np.arange(h)[None, :, None]) * k
-            + np.arange(k)[None, None, :]
-        )
-        last = act_idx[..., -1]
+        obs_idx = self._obs_offset[position][:, None] + start[:, None] + np.arange(self.horizon + 1)
+        step_idx = self._step_offset[position][:, None] + start[:, None] + np.arange(self.horizon)
         return Windows(
             observations=self._obs[obs_idx],
-            actions=self._actions[act_idx],
-            rewards=self._rewards[act_idx],
-            terminations=self._terminations[last],
-            truncations=self._truncations[last],
-            infos={key: value[act_idx] for key, value in self._step_infos.items()},
+            actions=self._actions[step_idx],
+            rewards=self._rewards[step_idx],
+            terminations=self._terminations[step_idx],
+            truncations=self._truncations[step_idx],
+            infos={key: value[step_idx] for key, value in self._step_infos.items()},
             obs_infos={key: value[obs_idx] for key, value in self._obs_infos.items()},
             episode_ids=self._episode_ids[position],
             starts=start.copy(),
@@ -209,16 +271,16 @@ def windows_to_transitions(windows: Windows) -> Transitions:
     )
 
 
-def _common_infos(episodes: Sequence[Episode]) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
-    """Info entries every episode has, concatenated: per step (length T) and per observation (T + 1)."""
-    step_infos, obs_infos = {}, {}
+def _common_info_keys(episodes: Sequence[Episode]) -> tuple[list[str], list[str]]:
+    """The info entries every episode has: per step (length T) and per observation (T + 1)."""
     keys = set(episodes[0].infos)
     for e in episodes[1:]:
         keys &= set(e.infos)
+    step_keys, obs_keys = [], []
     for key in sorted(keys):
         kinds = {len(e.infos[key]) - len(e) for e in episodes}
         if kinds == {0}:
-            step_infos[key] = np.concatenate([e.infos[key] for e in episodes])
+            step_keys.append(key)
         elif kinds == {1}:
-            obs_infos[key] = np.concatenate([e.infos[key] for e in episodes])
-    return step_infos, obs_infos
+            obs_keys.append(key)
+    return step_keys, obs_keys

@@ -89,7 +89,10 @@ def make_torchrl_env(
         unknown = [k for k in keys if k not in INFO_KEYS]
         if unknown:
             raise ValueError(f"unknown info keys {unknown}; mbrl_gym envs report {list(INFO_KEYS)}")
-        spec_task = gym_env_of(base_env).unwrapped.spec_task
+        unwrapped = gym_env_of(base_env).unwrapped
+        if not isinstance(unwrapped, DMCEnv):  # a registered id of another package's env
+            raise TypeError(f"info_keys need an mbrl_gym task's env, got {unwrapped!r}")
+        spec_task = unwrapped.spec_task
         if not spec_task.has_batched_reward and any(k.startswith("dense") for k in keys):
             raise ValueError(f"{spec_task.name} has no dense reward, so no dense_reward / dense_score infos")
         base_env.set_info_dict_reader(_ScalarInfoReader(keys))
@@ -213,7 +216,8 @@ def true_model_module(
 
 
 class ReplayBufferSampler:
-    """Training windows for ``train_model`` drawn from a TorchRL replay buffer.
+    """Training windows for ``train_model`` drawn from a TorchRL replay buffer (a
+    ``mbrl_gym.models.data.WindowSource``).
 
     The buffer holds TorchRL's step layout (``observation``, ``action``, ``("next", "observation")``),
     e.g. ``mbrl_gym.data.torchrl_io.replay_buffer`` or a collector's output.
@@ -266,7 +270,7 @@ class ReplayBufferSampler:
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Windows ``[n_members, batch, horizon + 1, O]`` and actions ``[n_members, batch, horizon, A]``.
 
-        ``generator`` is accepted for ``WindowSampler``'s signature and ignored (see the class notes).
+        ``generator`` is accepted for the ``WindowSource`` signature and ignored (see the class notes).
         """
         n = n_members * batch
         if horizon > 1:

@@ -2,9 +2,9 @@
 
 from mbrl_gym.models.checkpoint import load_model, save_model
 from mbrl_gym.models.config import MODEL_PRESETS, ModelConfig, TrainingConfig, model_preset
-from mbrl_gym.models.data import Trajectories
+from mbrl_gym.models.data import Trajectories, WindowSampler, WindowSource
 from mbrl_gym.models.ensemble import DynamicsEnsemble, EnsembleLinear
-from mbrl_gym.models.trainer import FitResult, TrainingDivergedError, evaluate_model, train_model
+from mbrl_gym.models.trainer import FitResult, Trainer, TrainingDivergedError, evaluate_model, train_model
 
 __all__ = [
     "MODEL_PRESETS",
@@ -12,9 +12,12 @@ __all__ = [
     "EnsembleLinear",
     "FitResult",
     "ModelConfig",
+    "Trainer",
     "TrainingConfig",
     "TrainingDivergedError",
     "Trajectories",
+    "WindowSampler",
+    "WindowSource",
     "evaluate_model",
     "load_model",
     "model_preset",

@@ -1,12 +1,19 @@
-"""Episodes at the model's time step, and the fixed-length windows training and testing read."""
+"""Episodes at the model's time step, and the fixed-length windows training and testing read.
+
+Subsampling and window enumeration follow ``mbrl_gym.data.windows`` (one rule for the loader, the
+trainer and the metrics); here the actions of a model step are already reduced to the one action the
+model takes (the mean of the step's k control actions).
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
 import torch
+
+from mbrl_gym.data.windows import concat_offsets, model_actions, subsample_indices, window_starts
 
 if TYPE_CHECKING:
     from mbrl_gym.data.loader import EpisodeDataset
@@ -69,19 +76,24 @@ class Trajectories:
     def subsample(self, k: int) -> Trajectories:
         """The episodes at a k times coarser step: every k-th observation, and for each model step
         the mean of the k actions applied during it (what a planner at the model step executes on
-        average when the environment runs at the finer step; see ``Dynamics.action_substeps``)."""
+        average when the environment runs at the finer step; see ``Dynamics.action_substeps``).
+        The rule is ``mbrl_gym.data.windows``'s; episodes shorter than k are dropped."""
         if k < 1:
             raise ValueError(f"subsampling factor must be >= 1, got {k}")
         if k == 1:
             return self
         obs, act = [], []
         for o, a in zip(self.observations, self.actions, strict=True):
-            steps = len(a) // k
-            if steps == 0:
+            rows, blocks = subsample_indices(len(a), k)
+            if len(blocks) == 0:
                 continue
-            obs.append(o[: steps * k + 1 : k])
-            act.append(a[: steps * k].reshape(steps, k, -1).mean(axis=1))
+            obs.append(o[rows])
+            act.append(model_actions(a[blocks]))
         return Trajectories(obs, act, self.dt * k)
+
+    def window_starts(self, length: int) -> np.ndarray:
+        """Every window of ``length`` steps, ``[N, 2]`` (episode, start), as ``data.windows.window_starts``."""
+        return window_starts([len(a) for a in self.actions], length)
 
     def transitions(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """All ``(obs, action, next_obs)`` as float32 tensors ``[N, .]``."""
@@ -96,12 +108,77 @@ class Trajectories:
         Every start in every episode long enough is used, or ``max_windows`` of them drawn
         without replacement (seeded) when given.
         """
-        starts = [(i, s) for i, a in enumerate(self.actions) for s in range(len(a) - length + 1)]
-        if not starts:
+        starts = self.window_starts(length)
+        if len(starts) == 0:
             raise ValueError(f"no episode has {length} steps for a window of that length")
         if max_windows is not None and len(starts) > max_windows:
             chosen = np.random.default_rng(seed).choice(len(starts), size=max_windows, replace=False)
-            starts = [starts[j] for j in np.sort(chosen)]
+            starts = starts[np.sort(chosen)]
         obs = np.stack([self.observations[i][s : s + length + 1] for i, s in starts])
         act = np.stack([self.actions[i][s : s + length] for i, s in starts])
         return torch.from_numpy(obs).float(), torch.from_numpy(act).float()
+
+
+@runtime_checkable
+class WindowSource(Protocol):
+    """Where ``train_model`` draws its training windows: ``WindowSampler`` (the default) or e.g.
+    ``mbrl_gym.integrations.torchrl.ReplayBufferSampler``.
+
+    A source may also have ``dt``, the seconds per step of its data; ``train_model`` then checks it
+    equals the model's (a source is not subsampled to the model's step).
+    """
+
+    def sample(
+        self, n_members: int, batch: int, horizon: int, generator: torch.Generator
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Windows for one update: observations ``[n_members, batch, horizon + 1, O]`` and actions
+        ``[n_members, batch, horizon, A]``, at the model's step.
+
+        Args:
+            n_members: E, the ensemble's members (each gets its own windows).
+            batch: windows per member.
+            horizon: H, model steps per window.
+            generator: the trainer's random generator (saved with its state, so a resumed run draws
+                what an uninterrupted one would).
+        """
+        ...
+
+
+class WindowSampler:
+    """Draws contiguous windows from episodes stored as one flat array (no per-window copies kept).
+
+    Args:
+        trajectories: the episodes, already at the model's step (``Trajectories.subsample``).
+        length: the longest window to be drawn, model steps (the training's multi-step horizon).
+        device: where the arrays live and the windows are gathered.
+    """
+
+    def __init__(self, trajectories: Trajectories, length: int, device: torch.device):
+        steps = [len(a) for a in trajectories.actions]
+        index = window_starts(steps, length)
+        if len(index) == 0:
+            raise ValueError(f"no training episode is {length} model steps long")
+        obs_offset, step_offset = concat_offsets(steps)
+        position, start = index[:, 0], index[:, 1]
+        # A window starting at step s reads observations s..s+length and actions s..s+length-1.
+        starts = np.stack([obs_offset[position] + start, step_offset[position] + start], axis=1)
+        self.obs = torch.from_numpy(np.concatenate(trajectories.observations)).float().to(device)
+        self.act = torch.from_numpy(np.concatenate(trajectories.actions)).float().to(device)
+        self.starts = torch.from_numpy(starts).to(device)
+        self.length = length
+        self.steps_obs = torch.arange(length + 1, device=device)
+        self.steps_act = torch.arange(length, device=device)
+
+    def __len__(self) -> int:
+        return len(self.starts)
+
+    def sample(
+        self, n_members: int, batch: int, horizon: int, generator: torch.Generator
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Windows ``[E, batch, horizon + 1, O]`` / ``[E, batch, horizon, A]``, drawn with replacement
+        independently per member (bootstrapped minibatches)."""
+        pick = torch.randint(len(self.starts), (n_members, batch), generator=generator, device=self.starts.device)
+        start = self.starts[pick]  # [E, batch, 2]
+        obs = self.obs[start[..., 0, None] + self.steps_obs[: horizon + 1]]
+        act = self.act[start[..., 1, None] + self.steps_act[:horizon]]
+        return obs, act

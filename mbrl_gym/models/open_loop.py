@@ -14,6 +14,7 @@ import numpy as np
 import torch
 
 from mbrl_gym.common.plotting import pyplot, save_figure
+from mbrl_gym.common.timesteps import multiple_of
 from mbrl_gym.models.data import Trajectories
 from mbrl_gym.models.ensemble import DynamicsEnsemble
 
@@ -56,8 +57,8 @@ def open_loop_predictions(
         n_starts: start states, drawn uniformly among those with ``horizon_s`` of data after them.
         seed: seeds the draw.
     """
-    k = round(model.dt / trajectories.dt)
-    if k < 1 or abs(k * trajectories.dt - model.dt) > 1e-9:
+    k = multiple_of(model.dt, trajectories.dt)
+    if k is None:
         raise ValueError(f"model dt {model.dt} s is not a whole multiple of the data's step {trajectories.dt} s")
     if (trajectories.obs_dim, trajectories.action_dim) != (model.obs_dim, model.action_dim):
         raise ValueError(
@@ -66,18 +67,19 @@ def open_loop_predictions(
         )
     data = trajectories.subsample(k)
     steps = max(1, round(horizon_s / model.dt))
-    candidates = [(e, s) for e, a in enumerate(data.actions) for s in range(len(a) - steps + 1)]
-    if not candidates:
+    candidates = data.window_starts(steps)
+    if len(candidates) == 0:
         raise ValueError(f"no episode holds {horizon_s} s ({steps} model steps) of data")
     rng = np.random.default_rng(seed)
-    chosen = [candidates[i] for i in rng.choice(len(candidates), size=min(n_starts, len(candidates)), replace=False)]
+    picked = rng.choice(len(candidates), size=min(n_starts, len(candidates)), replace=False)
+    chosen = [(int(e), int(s)) for e, s in candidates[picked]]
     real = np.stack([data.observations[e][s : s + steps + 1] for e, s in chosen]).astype(np.float32)
     actions = np.stack([data.actions[e][s : s + steps] for e, s in chosen]).astype(np.float32)
     device = next(model.parameters()).device
     with torch.inference_mode():
-        predicted = model.rollout(torch.from_numpy(real[:, 0]).to(device), torch.from_numpy(actions).to(device))
+        rollout = model.rollout(torch.from_numpy(real[:, 0]).to(device), torch.from_numpy(actions).to(device))
     start = np.broadcast_to(real[None, :, :1], (model.n_members, *real[:, :1].shape))
-    predicted = np.concatenate([start, predicted.cpu().numpy()], axis=2)
+    predicted = np.concatenate([start, rollout.cpu().numpy()], axis=2)
     return OpenLoopPrediction(real, predicted, model.dt, chosen)
 
 

@@ -1,5 +1,10 @@
 """Fit a dynamics ensemble to trajectories: bootstrapped minibatches, multi-step or likelihood
-loss, validation on held-out episodes, best checkpoint, TensorBoard, resumable."""
+loss, validation on held-out episodes, best checkpoint, TensorBoard, resumable.
+
+``Trainer`` holds one training run; its hooks are the loss (``_loss``), the validation
+(``_validate``) and the checkpoints (``_save_checkpoint`` / ``_resume``). ``train_model`` builds one
+and runs it.
+"""
 
 from __future__ import annotations
 
@@ -15,54 +20,25 @@ import torch
 
 from mbrl_gym.common.device import resolve_device
 from mbrl_gym.common.io import atomic_write_bytes, atomic_write_json, make_out_dir
+from mbrl_gym.common.run_folder import comparable, config_differences
 from mbrl_gym.common.timesteps import multiple_of
-from mbrl_gym.models.checkpoint import load_torch_file, save_model
+from mbrl_gym.models.checkpoint import load_model, load_torch_file, save_model
 from mbrl_gym.models.config import ModelConfig, TrainingConfig
-from mbrl_gym.models.data import Trajectories
+from mbrl_gym.models.data import Trajectories, WindowSampler, WindowSource
 from mbrl_gym.models.ensemble import DynamicsEnsemble
 from mbrl_gym.models.losses import gaussian_nll, multi_step_loss
 from mbrl_gym.models.metrics import log_likelihood, trajectory_mse
 
+__all__ = ["FitResult", "Trainer", "TrainingDivergedError", "WindowSampler", "evaluate_model", "train_model"]
+
+STATE_FILE = "training_state.pt"
+BEST_FILE = "model.pt"
+METRICS_FILE = "metrics.json"
+LOGGED = ("train_loss", "one_step_mse", "trajectory_mse", "log_likelihood", "horizon")
+
 
 class TrainingDivergedError(RuntimeError):
     """The loss became NaN or infinite; the last good checkpoint is kept."""
-
-
-class WindowSampler:
-    """Draws contiguous windows from episodes stored as one flat array (no per-window copies kept)."""
-
-    def __init__(self, trajectories: Trajectories, length: int, device: torch.device):
-        obs, act, starts = [], [], []
-        offset_obs = offset_act = 0
-        for o, a in zip(trajectories.observations, trajectories.actions, strict=True):
-            n = len(a) - length + 1
-            if n > 0:
-                # A window starting at step s reads observations s..s+length and actions s..s+length-1.
-                starts.append(np.stack([offset_obs + np.arange(n), offset_act + np.arange(n)], axis=1))
-            obs.append(o)
-            act.append(a)
-            offset_obs += len(o)
-            offset_act += len(a)
-        if not starts:
-            raise ValueError(f"no training episode is {length} model steps long")
-        self.obs = torch.from_numpy(np.concatenate(obs)).float().to(device)
-        self.act = torch.from_numpy(np.concatenate(act)).float().to(device)
-        self.starts = torch.from_numpy(np.concatenate(starts)).to(device)
-        self.length = length
-        self.steps_obs = torch.arange(length + 1, device=device)
-        self.steps_act = torch.arange(length, device=device)
-
-    def __len__(self) -> int:
-        return len(self.starts)
-
-    def sample(self, n_members: int, batch: int, horizon: int, generator: torch.Generator):
-        """Windows ``[E, batch, horizon + 1, O]`` / ``[E, batch, horizon, A]``, drawn with replacement
-        independently per member (bootstrapped minibatches)."""
-        pick = torch.randint(len(self.starts), (n_members, batch), generator=generator, device=self.starts.device)
-        start = self.starts[pick]  # [E, batch, 2]
-        obs = self.obs[start[..., 0, None] + self.steps_obs[: horizon + 1]]
-        act = self.act[start[..., 1, None] + self.steps_act[:horizon]]
-        return obs, act
 
 
 @dataclass
@@ -122,6 +98,236 @@ def evaluate_model(
     return metrics
 
 
+class Trainer:
+    """One training run of an ensemble: built from the data and configs (every check, nothing on disk),
+    then ``fit(out_dir)``.
+
+    The data are subsampled to the model's step (``model_config.dt``, a whole multiple of the
+    data's). With ``out_dir``: ``model.pt`` (+ ``.json``) is the best model so far, written at every
+    validation that improves the test trajectory MSE; ``training_state.pt`` lets a killed run resume
+    from its last validation (to the result of an uninterrupted run); ``metrics.json`` holds the
+    history and ``tensorboard/`` the curves.
+
+    Args:
+        train: training episodes at the data's step (they give the data statistics, dt and sizes).
+        test: held-out episodes for validation, same step and sizes.
+        model_config: the ensemble.
+        training: the optimisation, validation and seed settings.
+        sampler: the training windows (any ``WindowSource``, at the model's step); default a
+            ``WindowSampler`` over ``train``.
+    """
+
+    def __init__(
+        self,
+        train: Trajectories,
+        test: Trajectories,
+        model_config: ModelConfig,
+        training: TrainingConfig,
+        sampler: WindowSource | None = None,
+    ):
+        k = multiple_of(model_config.dt, train.dt)
+        if k is None:
+            raise ValueError(f"model dt {model_config.dt} s is not a whole multiple of the data's step {train.dt} s")
+        if (train.obs_dim, train.action_dim) != (test.obs_dim, test.action_dim):
+            raise ValueError("train and test data have different observation or action sizes")
+        self.model_config, self.training = model_config, training
+        train_k, self.test = train.subsample(k), test.subsample(k)
+        self.device = resolve_device(training.device, "TrainingConfig.device")
+        # The order of these draws (global seed, generator, weight init) is part of the reproducible result.
+        torch.manual_seed(training.seed)
+        self.generator = torch.Generator(device=self.device).manual_seed(training.seed)
+        self.model = DynamicsEnsemble(model_config, train.obs_dim, train.action_dim)
+        self.model.fit_statistics(*train_k.transitions())
+        self.model.to(self.device).train()
+        self.optimizer = torch.optim.Adam(
+            self.model.parameters(), lr=training.learning_rate, weight_decay=training.weight_decay
+        )
+        if sampler is None:
+            sampler = WindowSampler(train_k, training.multi_step_horizon, self.device)
+        else:
+            data_dt = getattr(sampler, "dt", None)  # optional in WindowSource: only a source that knows it says
+            if data_dt is not None and multiple_of(data_dt, model_config.dt) != 1:
+                raise ValueError(f"the sampler's data step {data_dt} s differs from the model's dt {model_config.dt} s")
+        self.sampler: WindowSource = sampler
+        self.data_dt, self.action_substeps = train.dt, k
+        self.out_dir: Path | None = None
+        self.meta: dict[str, Any] = {}
+        self.progress = False
+        self.configs = {"model": model_config.to_dict(), "training": training.to_dict()}
+        self.update, self.best_metric, self.best_update = 0, math.inf, 0
+        self.history: list[dict[str, Any]] = []
+        self.best_state = self._state_copy()
+
+    # -- the run ---------------------------------------------------------------------------------
+
+    def fit(
+        self, out_dir: str | Path | None = None, meta: dict[str, Any] | None = None, progress: bool = True
+    ) -> FitResult:
+        """Train to ``training.n_updates`` (resuming a killed run in ``out_dir``); the best model.
+
+        Args:
+            out_dir: where checkpoints and logs go; None keeps everything in memory.
+            meta: what ``save_model`` records with the model (task, dataset, ...); the data's step and
+                the action substeps are added.
+            progress: show a tqdm bar.
+
+        Raises:
+            TrainingDivergedError: the loss became NaN or infinite (the last good ``model.pt`` stays).
+            ValueError: ``out_dir`` holds another configuration's run or an unreadable state.
+        """
+        self.meta = {**(meta or {}), "data_dt": self.data_dt, "action_substeps": self.action_substeps}
+        self.progress = progress
+        # Everything in __init__ checks the inputs; only now does anything touch the disk.
+        if out_dir is not None:
+            self.out_dir = make_out_dir(out_dir)
+            self._resume(self.out_dir)
+        writer, bar = self._open_logs()
+        train_time, trained, running = 0.0, 0, []
+        try:
+            while self.update < self.training.n_updates:
+                started = time.perf_counter()
+                horizon = self.training.horizon_at(self.update)
+                loss = self._step(horizon)
+                train_time += time.perf_counter() - started
+                trained += self.model.n_members * self.training.batch_size
+                running.append(loss)
+                self.update += 1
+                if bar is not None:
+                    bar.update(1)
+                if self.update % self.training.eval_every == 0 or self.update == self.training.n_updates:
+                    metrics = self._validate(self.update)
+                    metrics.update(update=self.update, train_loss=float(np.mean(running)), horizon=horizon)
+                    running = []
+                    self._record(metrics, writer, bar)
+        finally:
+            if bar is not None:
+                bar.close()
+            if writer is not None:
+                writer.close()
+        self.model.load_state_dict(self.best_state)
+        self.model.eval()
+        speed = trained / train_time if train_time > 0 else float("nan")
+        return FitResult(self.model, self.best_update, self.history, speed)
+
+    def _step(self, horizon: int) -> float:
+        """One optimiser update on freshly drawn windows; its loss."""
+        obs, act = self.sampler.sample(self.model.n_members, self.training.batch_size, horizon, self.generator)
+        loss = self._loss(obs, act, horizon)
+        if not torch.isfinite(loss):
+            kept = f"; the last good model is kept at {self.out_dir / BEST_FILE}" if self.out_dir else ""
+            raise TrainingDivergedError(
+                f"training diverged at update {self.update} (loss {float(loss.detach())}){kept}"
+            )
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if self.training.grad_clip > 0:
+            torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.training.grad_clip)
+        self.optimizer.step()
+        return loss.item()
+
+    # -- hooks -----------------------------------------------------------------------------------
+
+    def _loss(self, obs: torch.Tensor, act: torch.Tensor, horizon: int) -> torch.Tensor:
+        """The training loss of windows ``obs`` ``[E, B, H + 1, O]``, ``act`` ``[E, B, H, A]``: the 1-step
+        Gaussian NLL for a stochastic model, the H-step normalised MSE for a deterministic one."""
+        noise = self.training.input_noise
+        if self.model.stochastic:
+            return gaussian_nll(self.model, obs[:, :, 0], act[:, :, 0], obs[:, :, 1], noise, self.generator)
+        return multi_step_loss(self.model, obs, act, horizon, noise, self.generator)
+
+    def _validate(self, update: int) -> dict[str, Any]:
+        """The test metrics after ``update`` updates (``evaluate_model`` on the held-out episodes)."""
+        return evaluate_model(self.model, self.test, self.training.trajectory_horizon_s, seed=self.training.seed)
+
+    def _save_checkpoint(self, out: Path, metrics: dict[str, Any], improved: bool) -> None:
+        """After a validation: the best model where it improved, then the resumable state and the history."""
+        if improved:
+            best = DynamicsEnsemble(self.model_config, self.model.obs_dim, self.model.action_dim)
+            best.load_state_dict(self.best_state)
+            save_model(best, out / BEST_FILE, {**self.meta, "update": self.update, "metrics": metrics})
+        buffer = io.BytesIO()
+        state = {
+            "configs": self.configs,
+            "model": self.model.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "generator": self.generator.get_state(),
+            "update": self.update,
+            "best": self.best_metric,
+            "best_update": self.best_update,
+            "history": self.history,
+        }
+        torch.save(state, buffer)
+        atomic_write_bytes(out / STATE_FILE, buffer.getvalue())
+        atomic_write_json(out / METRICS_FILE, {"best_update": self.best_update, "history": self.history})
+
+    def _resume(self, out: Path) -> None:
+        """Continue the run saved in ``out`` where there is one; refuse one of another configuration."""
+        state_path = out / STATE_FILE
+        if not state_path.exists():
+            return
+        start_over = "delete it to start this training over (model.pt is replaced at the first validation)"
+        state = load_torch_file(state_path, self.device, "not a readable training state", start_over)
+        if not isinstance(state, dict) or "configs" not in state:
+            raise ValueError(f"{state_path} is not an mbrl_gym training state; {start_over}")
+        changed = config_differences(comparable(state["configs"], ()), comparable(self.configs, ()))
+        if changed:
+            raise ValueError(
+                f"{out} holds a training run with another configuration ({'; '.join(changed)}); use a new folder"
+            )
+        self.model.load_state_dict(state["model"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        generator_state = state["generator"]
+        self.generator.set_state(
+            generator_state.to(self.generator.device) if self.device.type == "cuda" else generator_state
+        )
+        self.update, self.best_metric = state["update"], state["best"]
+        self.best_update, self.history = state["best_update"], state["history"]
+        self.best_state = self._state_copy()
+        if self.update > 0 and (out / BEST_FILE).exists():  # the best so far is on disk
+            remedy = f"delete it and {STATE_FILE} to start this training over"
+            self.best_state = load_model(out / BEST_FILE, self.device, remedy=remedy)[0].state_dict()
+
+    # -- bookkeeping -----------------------------------------------------------------------------
+
+    def _record(self, metrics: dict[str, Any], writer: Any, bar: Any) -> None:
+        """Keep a validation's metrics: history, curves, the best model, the checkpoint."""
+        self.history.append(metrics)
+        if writer is not None:
+            for name in LOGGED:
+                if name in metrics:
+                    writer.add_scalar(f"model/{name}", metrics[name], self.update)
+        improved = metrics["trajectory_mse"] < self.best_metric
+        if improved:
+            self.best_metric, self.best_update = metrics["trajectory_mse"], self.update
+            self.best_state = self._state_copy()
+        if bar is not None:
+            bar.set_postfix(traj_mse=f"{metrics['trajectory_mse']:.4g}", best=f"{self.best_metric:.4g}")
+        if self.out_dir is not None:
+            self._save_checkpoint(self.out_dir, metrics, improved)
+
+    def _open_logs(self) -> tuple[Any, Any]:
+        """The TensorBoard writer (with ``out_dir``) and the tqdm bar (with ``progress``), or None."""
+        writer = bar = None
+        if self.out_dir is not None:
+            from torch.utils.tensorboard import SummaryWriter
+
+            writer = SummaryWriter(str(self.out_dir / "tensorboard"))
+        if self.progress and self.update < self.training.n_updates:
+            from tqdm.auto import tqdm
+
+            bar = tqdm(
+                total=self.training.n_updates,
+                initial=self.update,
+                desc=f"training {self.model_config.kind} ensemble",
+                unit="update",
+                mininterval=2,
+            )
+        return writer, bar
+
+    def _state_copy(self) -> dict[str, torch.Tensor]:
+        return {name: value.detach().clone() for name, value in self.model.state_dict().items()}
+
+
 def train_model(
     train: Trajectories,
     test: Trajectories,
@@ -130,149 +336,17 @@ def train_model(
     out_dir: str | Path | None = None,
     meta: dict[str, Any] | None = None,
     progress: bool = True,
-    sampler: Any | None = None,
+    sampler: WindowSource | None = None,
 ) -> FitResult:
-    """Fit an ensemble on ``train`` and keep the version best on ``test``.
+    """Fit an ensemble on ``train`` and keep the version best on ``test``: ``Trainer(...).fit()``.
 
     The data are subsampled to the model's step (``model_config.dt``, a whole multiple of the
     data's). With ``out_dir``: ``model.pt`` (+ ``.json``) is the best model so far, written at
     every validation; ``training_state.pt`` lets a killed run resume from its last validation;
     ``metrics.json`` holds the history and ``tensorboard/`` the curves.
 
-    ``sampler`` replaces the training windows drawn from ``train``: any object with
-    ``WindowSampler.sample``'s signature (e.g. ``mbrl_gym.integrations.torchrl.ReplayBufferSampler``),
-    drawing at the model's step. ``train`` still gives the data statistics, dt and sizes.
+    ``sampler`` replaces the training windows drawn from ``train``: any ``WindowSource`` (e.g.
+    ``mbrl_gym.integrations.torchrl.ReplayBufferSampler``), drawing at the model's step. ``train``
+    still gives the data statistics, dt and sizes.
     """
-    k = multiple_of(model_config.dt, train.dt)
-    if k is None:
-        raise ValueError(f"model dt {model_config.dt} s is not a whole multiple of the data's step {train.dt} s")
-    if (train.obs_dim, train.action_dim) != (test.obs_dim, test.action_dim):
-        raise ValueError("train and test data have different observation or action sizes")
-    train_k, test_k = train.subsample(k), test.subsample(k)
-    device = resolve_device(training.device, "TrainingConfig.device")
-    torch.manual_seed(training.seed)
-    generator = torch.Generator(device=device).manual_seed(training.seed)
-
-    model = DynamicsEnsemble(model_config, train.obs_dim, train.action_dim)
-    model.fit_statistics(*train_k.transitions())
-    model.to(device).train()
-    optimizer = torch.optim.Adam(model.parameters(), lr=training.learning_rate, weight_decay=training.weight_decay)
-    if sampler is None:
-        sampler = WindowSampler(train_k, training.multi_step_horizon, device)
-    elif getattr(sampler, "dt", None) is not None and multiple_of(sampler.dt, model_config.dt) != 1:
-        raise ValueError(f"the sampler's data step {sampler.dt} s differs from the model's dt {model_config.dt} s")
-    meta = {**(meta or {}), "data_dt": train.dt, "action_substeps": k}
-
-    # Everything above checks the inputs; only now does anything touch the disk.
-    out = make_out_dir(out_dir) if out_dir is not None else None
-    state_path = out / "training_state.pt" if out else None
-    update, best_metric, best_update, history = 0, math.inf, 0, []
-    configs = {"model": model_config.to_dict(), "training": training.to_dict()}
-    if state_path is not None and state_path.exists():
-        start_over = "delete it to start this training over (model.pt is replaced at the first validation)"
-        state = load_torch_file(state_path, device, "not a readable training state", start_over)
-        if not isinstance(state, dict) or "configs" not in state:
-            raise ValueError(f"{state_path} is not an mbrl_gym training state; {start_over}")
-        if state["configs"] != configs:
-            raise ValueError(f"{out} holds a training run with another configuration; use a new folder")
-        model.load_state_dict(state["model"])
-        optimizer.load_state_dict(state["optimizer"])
-        generator.set_state(state["generator"].to(generator.device) if device.type == "cuda" else state["generator"])
-        update, best_metric, best_update, history = (
-            state["update"],
-            state["best"],
-            state["best_update"],
-            state["history"],
-        )
-
-    writer = None
-    if out is not None:
-        from torch.utils.tensorboard import SummaryWriter
-
-        writer = SummaryWriter(str(out / "tensorboard"))
-    bar = None
-    if progress and update < training.n_updates:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(
-            total=training.n_updates,
-            initial=update,
-            desc=f"training {model_config.kind} ensemble",
-            unit="update",
-            mininterval=2,
-        )
-
-    best_state = {k_: v.detach().clone() for k_, v in model.state_dict().items()}
-    if update > 0 and out is not None and (out / "model.pt").exists():  # resumed: the best so far is on disk
-        from mbrl_gym.models.checkpoint import load_model
-
-        start_over = f"delete it and {state_path.name} to start this training over"
-        best_state = load_model(out / "model.pt", device, remedy=start_over)[0].state_dict()
-    train_time, trained = 0.0, 0
-    running = []
-    while update < training.n_updates:
-        started = time.perf_counter()
-        horizon = training.horizon_at(update)
-        obs, act = sampler.sample(model.n_members, training.batch_size, horizon, generator)
-        if model.stochastic:
-            loss = gaussian_nll(model, obs[:, :, 0], act[:, :, 0], obs[:, :, 1], training.input_noise, generator)
-        else:
-            loss = multi_step_loss(model, obs, act, horizon, training.input_noise, generator)
-        if not torch.isfinite(loss):
-            raise TrainingDivergedError(
-                f"training diverged at update {update} (loss {float(loss.detach())})"
-                + (f"; the last good model is kept at {out / 'model.pt'}" if out else "")
-            )
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        if training.grad_clip > 0:
-            torch.nn.utils.clip_grad_norm_(model.parameters(), training.grad_clip)
-        optimizer.step()
-        train_time += time.perf_counter() - started
-        trained += model.n_members * training.batch_size
-        running.append(loss.item())
-        update += 1
-        if bar is not None:
-            bar.update(1)
-        if update % training.eval_every == 0 or update == training.n_updates:
-            metrics = evaluate_model(model, test_k, training.trajectory_horizon_s, seed=training.seed)
-            metrics.update(update=update, train_loss=float(np.mean(running)), horizon=horizon)
-            running = []
-            history.append(metrics)
-            if writer is not None:
-                for name in ("train_loss", "one_step_mse", "trajectory_mse", "log_likelihood", "horizon"):
-                    if name in metrics:
-                        writer.add_scalar(f"model/{name}", metrics[name], update)
-            if metrics["trajectory_mse"] < best_metric:
-                best_metric, best_update = metrics["trajectory_mse"], update
-                best_state = {k_: v.detach().clone() for k_, v in model.state_dict().items()}
-                if out is not None:
-                    best = DynamicsEnsemble(model_config, model.obs_dim, model.action_dim)
-                    best.load_state_dict(best_state)
-                    save_model(best, out / "model.pt", {**meta, "update": update, "metrics": metrics})
-            if bar is not None:
-                bar.set_postfix(traj_mse=f"{metrics['trajectory_mse']:.4g}", best=f"{best_metric:.4g}")
-            if state_path is not None:
-                buffer = io.BytesIO()
-                torch.save(
-                    {
-                        "configs": configs,
-                        "model": model.state_dict(),
-                        "optimizer": optimizer.state_dict(),
-                        "generator": generator.get_state(),
-                        "update": update,
-                        "best": best_metric,
-                        "best_update": best_update,
-                        "history": history,
-                    },
-                    buffer,
-                )
-                atomic_write_bytes(state_path, buffer.getvalue())
-                atomic_write_json(out / "metrics.json", {"best_update": best_update, "history": history})
-    if bar is not None:
-        bar.close()
-    if writer is not None:
-        writer.close()
-    model.load_state_dict(best_state)
-    model.eval()
-    return FitResult(model, best_update, history, trained / train_time if train_time > 0 else float("nan"))
+    return Trainer(train, test, model_config, training, sampler).fit(out_dir, meta, progress)

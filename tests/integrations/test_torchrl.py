@@ -22,6 +22,7 @@ from mbrl_gym.integrations.torchrl import (
     true_model_module,
 )
 from mbrl_gym.models import DynamicsEnsemble, ModelConfig, TrainingConfig, evaluate_model, train_model
+from mbrl_gym.models.data import WindowSource
 from mbrl_gym.planning import LearnedDynamics, MPCPolicy, planner_preset, true_model_policy
 
 from ..models.linear_system import A, B, oscillator
@@ -232,6 +233,7 @@ def test_replay_buffer_windows_are_real_transitions_of_the_system():
     _, episodes = oscillator_episodes()
     torch.manual_seed(0)
     one = ReplayBufferSampler(replay_buffer(episodes, batch_size=8), dt=0.01)
+    assert isinstance(one, WindowSource)  # what train_model(..., sampler=) takes
     obs, act = one.sample(3, 8, 1)
     assert obs.shape == (3, 8, 2, 2) and act.shape == (3, 8, 1, 1)
     assert_linear_system(obs, act)

@@ -12,7 +12,9 @@ from mbrl_gym.models import (
     train_model,
 )
 from mbrl_gym.models import trainer as trainer_module
+from mbrl_gym.models.data import WindowSource
 from mbrl_gym.models.metrics import log_likelihood
+from mbrl_gym.models.trainer import Trainer, WindowSampler
 
 from .linear_system import oscillator
 
@@ -95,8 +97,9 @@ def test_killed_training_resumes_to_the_same_result(data, tmp_path, monkeypatch)
     assert [h["update"] for h in resumed.history] == [20, 40, 60]
     for name, value in full.model.state_dict().items():
         torch.testing.assert_close(resumed.model.state_dict()[name], value)
-    with pytest.raises(ValueError, match="another configuration"):
+    with pytest.raises(ValueError, match="another configuration") as error:
         train_model(train, test, MODEL, training(learning_rate=1e-4), out_dir=tmp_path / "b", progress=False)
+    assert "(training.learning_rate: 0.003 -> 0.0001); use a new folder" in str(error.value)
 
 
 def test_nan_loss_stops_with_a_clear_error_and_keeps_the_last_good_model(data, tmp_path, monkeypatch):
@@ -114,6 +117,33 @@ def test_nan_loss_stops_with_a_clear_error_and_keeps_the_last_good_model(data, t
         train_model(train, test, MODEL, training(), out_dir=tmp_path / "run", progress=False)
     model, meta = load_model(tmp_path / "run")
     assert meta["update"] == 20 and all(torch.isfinite(p).all() for p in model.parameters())
+
+
+def test_the_default_sampler_and_the_trainer_hooks(data):
+    train, test = data
+    sampler = WindowSampler(train, 3, torch.device("cpu"))
+    assert isinstance(sampler, WindowSource)
+    obs, act = sampler.sample(2, 5, 3, torch.Generator().manual_seed(0))
+    assert obs.shape == (2, 5, 4, 2) and act.shape == (2, 5, 3, 1)
+    # Every drawn window is a slice of one episode: its observations and actions line up.
+    for o, a in zip(obs.reshape(-1, 4, 2), act.reshape(-1, 3, 1), strict=True):
+        episode = next(i for i, e in enumerate(train.observations) if (torch.from_numpy(e) == o[0]).all(-1).any())
+        s = int((torch.from_numpy(train.observations[episode]) == o[0]).all(-1).nonzero()[0])
+        torch.testing.assert_close(o, torch.from_numpy(train.observations[episode][s : s + 4]))
+        torch.testing.assert_close(a, torch.from_numpy(train.actions[episode][s : s + 3]))
+
+    class OneStep(Trainer):
+        """A subclass changes the loss through its hook: the 1-step loss at every update."""
+
+        def _loss(self, obs, act, horizon):
+            self.horizons.append(horizon)
+            return super()._loss(obs[:, :, :2], act[:, :, :1], 1)
+
+    trainer = OneStep(train, test, MODEL, training(n_updates=4, eval_every=2, multi_step_horizon=3))
+    trainer.horizons = []
+    result = trainer.fit(progress=False)
+    assert trainer.horizons == [3] * 4 and [h["update"] for h in result.history] == [2, 4]
+    assert result.best is next(h for h in result.history if h["update"] == result.best_update)
 
 
 def test_bad_inputs(data):
