@@ -10,7 +10,7 @@ def test_envs_lists_every_task_as_json(capsys):
     rows = json.loads(capsys.readouterr().out)
     assert [r["id"] for r in rows] == ["mbrl_gym/walker-stand-v0", "mbrl_gym/walker-walk-v0", "mbrl_gym/walker-run-v0"]
     walk = rows[1]
-    assert (walk["obs"], walk["act"], walk["steps"], walk["batched_reward"]) == (24, 6, 1000, "approx")
+    assert (walk["obs"], walk["act"], walk["steps"], walk["batched_reward"]) == (24, 6, 1000, "exact")
     assert abs(walk["control_dt"] - 0.025) < 1e-12
 
 

@@ -21,6 +21,8 @@ EXACT_TASKS = [
     "cartpole-two_poles",
     "cartpole-three_poles",
     "walker-stand",
+    "walker-walk",
+    "walker-run",
     "humanoid-stand",
     "humanoid-walk",
     "humanoid-run",
@@ -33,8 +35,6 @@ ALL_REWARD_TASKS = EXACT_TASKS + [
     "finger-turn_easy",
     "finger-turn_hard",
     "ball_in_cup-catch",
-    "walker-walk",
-    "walker-run",
 ]
 
 
@@ -71,17 +71,22 @@ def test_exact_reward_equals_dm_control_along_random_rollouts(name):
 
 
 @pytest.mark.parametrize("name", ["walker-walk", "walker-run"])
-def test_walker_move_reward_is_dm_control_formula_given_centre_of_mass_velocity(name):
+def test_walker_centre_of_mass_velocity_from_the_observation_equals_dm_controls_sensor(name):
     def com_velocity(env):
         return env.physics.named.data.sensordata["torso_subtreelinvel"][0]
 
     spec = get_task_spec(name)
-    assert spec.reward.kind == "approx"
     data = rollout(name, steps=150, seed=2, extra=com_velocity)
-    exact = spec.reward.reward_given_velocity(data["obs"].astype(np.float64), data["extra"])
-    np.testing.assert_allclose(exact, data["task"], atol=1e-5, rtol=0)
-    # The observation-based stand-in differs from dm_control's reward only through the velocity.
-    assert np.max(np.abs(data["dense"] - data["task"])) < 0.5
+    obs = data["obs"].astype(np.float64)
+    reconstructed = spec.reward.centre_of_mass_velocity(
+        spec.reward.obs(obs, "orientations"), spec.reward.obs(obs, "velocity")
+    )
+    assert np.abs(data["extra"]).max() > 0.5  # the walker moves, so the check has teeth
+    np.testing.assert_allclose(reconstructed, data["extra"], atol=1e-5, rtol=0)  # float32 observations
+    # dm_control's formula given its own velocity is the reward, and the torso's velocity is not the same thing.
+    np.testing.assert_allclose(spec.reward.reward_given_velocity(obs, data["extra"]), data["task"], atol=1e-5, rtol=0)
+    torso = spec.reward.reward_given_velocity(obs, spec.reward.obs(obs, "velocity")[..., 1])
+    assert np.max(np.abs(torso - data["task"])) > 1e-3
 
 
 @pytest.mark.parametrize("name", ALL_REWARD_TASKS)
@@ -132,7 +137,10 @@ def test_every_batched_reward_names_its_fidelity_and_dense_names_no_kind():
         kinds[task] = get_task_spec(task).reward.kind
         assert kinds[task] in typing.get_args(RewardFidelity), task
     assert kinds["finger-spin"] == kinds["finger-turn_easy"] == kinds["ball_in_cup-catch"] == "surrogate"
-    assert kinds["cartpole-swingup"] == kinds["reacher-easy"] == "exact" and kinds["walker-walk"] == "approx"
+    assert (
+        kinds["cartpole-swingup"] == kinds["reacher-easy"] == "exact"
+        and kinds["walker-walk"] == kinds["walker-run"] == "exact"
+    )
 
 
 def test_finger_spin_surrogate_reward_is_one_at_goal_and_falls_with_distance():
