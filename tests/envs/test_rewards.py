@@ -89,6 +89,17 @@ def test_walker_centre_of_mass_velocity_from_the_observation_equals_dm_controls_
     assert np.max(np.abs(torso - data["task"])) > 1e-3
 
 
+def test_walker_linearised_levers_equal_the_tree_walk():
+    centre = get_task_spec("walker-run").reward.centre_of_mass_velocity
+    orientations = np.random.default_rng(0).normal(size=(6, 14))  # any values: the map is affine in them
+    np.testing.assert_allclose(
+        orientations @ centre._lever_slope + centre._lever_offset, centre.levers(orientations), atol=1e-12
+    )
+    qvel = np.random.default_rng(1).normal(size=(6, 9))
+    got = centre(torch.from_numpy(orientations), torch.from_numpy(qvel)).numpy()
+    np.testing.assert_allclose(got, centre(orientations, qvel), atol=1e-12)
+
+
 @pytest.mark.parametrize("name", ALL_REWARD_TASKS)
 def test_numpy_and_torch_give_the_same_batched_reward(name):
     spec = get_task_spec(name)
