@@ -5,7 +5,10 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint install clean docs
+.PHONY: demo test check lint install clean docs
+
+# What ruff lints and formats; mypy's files are set in pyproject.toml ([tool.mypy]: the package).
+LINTED := mbrl_gym tests examples benchmarks
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -19,11 +22,16 @@ install: $(STAMP)
 demo: $(STAMP)
 	$(VENV)/bin/mbrl-gym demo
 
-test: $(STAMP)
+# The README's test command: lint, format and type checks first (seconds), then the suite.
+test: check
 	$(PY) -m pytest -n 2 --timeout 600 -q
 
-lint: $(STAMP)
-	$(VENV)/bin/ruff check mbrl_gym tests examples benchmarks
+check: $(STAMP)
+	$(VENV)/bin/ruff check $(LINTED)
+	$(VENV)/bin/ruff format --check $(LINTED)
+	$(VENV)/bin/mypy
+
+lint: check
 
 docs: $(STAMP)
 	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict
