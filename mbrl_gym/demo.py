@@ -12,7 +12,7 @@ import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -21,6 +21,11 @@ from mbrl_gym.common.io import atomic_write_json
 from mbrl_gym.common.plotting import pyplot, save_figure
 from mbrl_gym.common.versions import library_versions, machine_record
 from mbrl_gym.envs.task_spec import parse_task_name
+
+if TYPE_CHECKING:
+    from mbrl_gym.data import CollectResult
+    from mbrl_gym.models.trainer import FitResult
+    from mbrl_gym.planning.config import PlannerConfig
 
 
 @dataclass(frozen=True)
@@ -81,10 +86,7 @@ class DemoConfig(JsonConfig):
 
 def run_demo(config: DemoConfig, out_dir: str | Path = "runs/demo", progress: bool = True) -> dict[str, Any]:
     """Run (or resume) the demo into ``out_dir`` and return its summary; prints the table."""
-    from mbrl_gym.data import CollectConfig, collect
-    from mbrl_gym.evaluation.runner import EvaluationConfig, evaluate
-    from mbrl_gym.models.fit import train_from_dataset
-    from mbrl_gym.planning.config import planner_preset
+    from mbrl_gym.planning.config import TRUE_MODEL, planner_preset
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -94,64 +96,27 @@ def run_demo(config: DemoConfig, out_dir: str | Path = "runs/demo", progress: bo
 
     started = time.perf_counter()
     print(f"[1/4] collecting a {config.n_snapshots}-snapshot SAC dataset ({config.sac_timesteps} training steps)")
-    collected = collect(
-        CollectConfig(
-            task=config.task,
-            total_timesteps=config.sac_timesteps,
-            n_snapshots=config.n_snapshots,
-            episodes_per_snapshot=config.episodes_per_snapshot,
-            seed=config.seed,
-            control_dt=planner.replan_interval_s,
-            time_limit_s=config.episode_s,
-            hyperparams={"learning_starts": min(1000, config.sac_timesteps // 4)},
-        ),
-        out / "data",
-        progress=progress,
-        log=None,
-    )
+    collected = _collect(config, planner, out / "data", progress)
     timings["collect_s"] = time.perf_counter() - started
 
     started = time.perf_counter()
     print(f"[2/4] training a {config.n_members}-member deterministic ensemble ({config.model_updates} updates)")
-    training = {"n_updates": config.model_updates, "eval_every": max(1, config.model_updates // 6)}
-    if config.multi_step_horizon is not None:
-        training["multi_step_horizon"] = config.multi_step_horizon
-    fit = train_from_dataset(
-        str(out / "data"),
-        "deterministic",
-        out / "model",
-        model_overrides={"n_members": config.n_members},
-        training_overrides={**training, "seed": config.seed},
-        progress=progress,
-    )
+    fit = _train(config, out / "data", out / "model", progress)
     timings["train_s"] = time.perf_counter() - started
-    best = fit.best
-
     # train_from_dataset wrote the open-loop check on held-out episodes next to the model.
     shutil.copyfile(out / "model" / "open_loop.png", out / "open_loop.png")
 
     results = {}
-    for label, model_ref in (("learned", str(out / "model")), ("true", "true")):
+    for step, (label, model) in enumerate((("learned", str(out / "model")), ("true", TRUE_MODEL)), start=3):
         started = time.perf_counter()
-        print(f"[{3 if label == 'learned' else 4}/4] planning with the {label} model")
-        results[label] = evaluate(
-            EvaluationConfig(
-                task=config.task,
-                model=model_ref,
-                episodes=config.eval_episodes,
-                seed=config.seed,
-                time_limit_s=config.episode_s,
-            ),
-            planner,
-            out / f"evaluate-{label}",
-            progress=progress,
-        )
+        print(f"[{step}/4] planning with the {label} model")
+        results[label] = _evaluate(config, planner, model, out / f"evaluate-{label}", progress)
         timings[f"evaluate_{label}_s"] = time.perf_counter() - started
 
-    snapshot_scores = [s["task_score"]["mean"] for s in collected.summary]
+    best = fit.best
     summary = {
         "task": config.task,
-        "dataset_snapshot_scores": snapshot_scores,
+        "dataset_snapshot_scores": [s["task_score"]["mean"] for s in collected.summary],
         "model_trajectory_mse": best["trajectory_mse"],
         "model_trajectory_s": best["trajectory_steps"] * fit.model.dt,
         "model_best_update": fit.best_update,
@@ -168,6 +133,54 @@ def run_demo(config: DemoConfig, out_dir: str | Path = "runs/demo", progress: bo
     print(format_table(summary, config))
     print(f"results, plots and TensorBoard logs in {out}  (tensorboard --logdir {out})")
     return summary
+
+
+def _collect(config: DemoConfig, planner: PlannerConfig, out: Path, progress: bool) -> CollectResult:
+    """Stage 1: the multi-snapshot SAC dataset, at the planner's replan interval."""
+    from mbrl_gym.data import CollectConfig, collect
+
+    collect_config = CollectConfig(
+        task=config.task,
+        total_timesteps=config.sac_timesteps,
+        n_snapshots=config.n_snapshots,
+        episodes_per_snapshot=config.episodes_per_snapshot,
+        seed=config.seed,
+        control_dt=planner.replan_interval_s,
+        time_limit_s=config.episode_s,
+        hyperparams={"learning_starts": min(1000, config.sac_timesteps // 4)},
+    )
+    return collect(collect_config, out, progress=progress, log=None)
+
+
+def _train(config: DemoConfig, dataset: Path, out: Path, progress: bool) -> FitResult:
+    """Stage 2: the deterministic ensemble with the multi-step loss."""
+    from mbrl_gym.models.fit import train_from_dataset
+
+    training: dict[str, Any] = {"n_updates": config.model_updates, "eval_every": max(1, config.model_updates // 6)}
+    if config.multi_step_horizon is not None:
+        training["multi_step_horizon"] = config.multi_step_horizon
+    return train_from_dataset(
+        str(dataset),
+        "deterministic",
+        out,
+        model_overrides={"n_members": config.n_members},
+        training_overrides={**training, "seed": config.seed},
+        progress=progress,
+    )
+
+
+def _evaluate(config: DemoConfig, planner: PlannerConfig, model: str, out: Path, progress: bool) -> dict[str, Any]:
+    """Stages 3 and 4: planned episodes with ``model`` (a model folder or ``TRUE_MODEL``)."""
+    from mbrl_gym.evaluation.runner import EvaluationConfig, evaluate
+
+    evaluation = EvaluationConfig(
+        task=config.task,
+        model=model,
+        episodes=config.eval_episodes,
+        seed=config.seed,
+        time_limit_s=config.episode_s,
+    )
+    return evaluate(evaluation, planner, out, progress=progress)
 
 
 def format_table(summary: dict[str, Any], config: DemoConfig) -> str:

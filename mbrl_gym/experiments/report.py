@@ -224,51 +224,9 @@ def _plot(report: Report, metric: str, ylabel: str, log_y: bool = False) -> byte
     color = {s: colors[i % len(colors)] for i, s in enumerate(series)}
     for ax, task in zip(axes.flat, tasks, strict=False):
         if lines:
-            for name in series:
-                points = sorted(
-                    (v["x"], report.cells[label][task][metric])
-                    for label, v in report.variants.items()
-                    if v["series"] == name
-                    and task in report.cells.get(label, {})
-                    and report.cells[label][task].get(metric)
-                    and v["x"] is not None
-                )
-                flat = [
-                    report.cells[label][task][metric]
-                    for label, v in report.variants.items()
-                    if v["series"] == name
-                    and v["x"] is None
-                    and task in report.cells.get(label, {})
-                    and report.cells[label][task].get(metric)
-                ]
-                if points:
-                    xs = [p[0] for p in points]
-                    ax.plot(xs, [p[1]["mean"] for p in points], "o-", color=color[name], label=name)
-                    ax.fill_between(
-                        xs, [p[1]["p20"] for p in points], [p[1]["p80"] for p in points], color=color[name], alpha=0.2
-                    )
-                for stats in flat:  # a baseline without an x value (the true model) spans the axis
-                    ax.axhline(stats["mean"], color=color[name], ls="--", label=name)
-                    ax.axhspan(stats["p20"], stats["p80"], color=color[name], alpha=0.12)
-            if report.meta.get("x_log"):
-                ax.set_xscale("log")
-            ax.set_xlabel(report.meta.get("x_label") or "x")
+            _draw_lines(ax, report, task, metric, series, color)
         else:
-            labels = [label for label in report.variants if task in report.cells.get(label, {})]
-            stats = [report.cells[label][task][metric] for label in labels]
-            means = [s["mean"] for s in stats]
-            errors = [
-                [m - s["p20"] for m, s in zip(means, stats, strict=True)],
-                [s["p80"] - m for m, s in zip(means, stats, strict=True)],
-            ]
-            ax.bar(
-                range(len(labels)),
-                means,
-                yerr=errors,
-                capsize=3,
-                color=[color[report.variants[label]["series"]] for label in labels],
-            )
-            ax.set_xticks(range(len(labels)), labels, rotation=35, ha="right", fontsize=7)
+            _draw_bars(ax, report, task, metric, color)
         if log_y:
             ax.set_yscale("log")
         ax.set_title(task)
@@ -285,6 +243,58 @@ def _plot(report: Report, metric: str, ylabel: str, log_y: bool = False) -> byte
     fig.savefig(buffer, format="png", dpi=110)
     plt.close(fig)
     return buffer.getvalue()
+
+
+def _draw_lines(ax: Any, report: Report, task: str, metric: str, series: list[str], color: dict[str, Any]) -> None:
+    """One line with a p20-p80 band per series over the variants' x; variants without x as horizontal bands."""
+    for name in series:
+        points = sorted(
+            (v["x"], report.cells[label][task][metric])
+            for label, v in report.variants.items()
+            if v["series"] == name
+            and task in report.cells.get(label, {})
+            and report.cells[label][task].get(metric)
+            and v["x"] is not None
+        )
+        flat = [
+            report.cells[label][task][metric]
+            for label, v in report.variants.items()
+            if v["series"] == name
+            and v["x"] is None
+            and task in report.cells.get(label, {})
+            and report.cells[label][task].get(metric)
+        ]
+        if points:
+            xs = [p[0] for p in points]
+            ax.plot(xs, [p[1]["mean"] for p in points], "o-", color=color[name], label=name)
+            ax.fill_between(
+                xs, [p[1]["p20"] for p in points], [p[1]["p80"] for p in points], color=color[name], alpha=0.2
+            )
+        for stats in flat:  # a baseline without an x value (the true model) spans the axis
+            ax.axhline(stats["mean"], color=color[name], ls="--", label=name)
+            ax.axhspan(stats["p20"], stats["p80"], color=color[name], alpha=0.12)
+    if report.meta.get("x_log"):
+        ax.set_xscale("log")
+    ax.set_xlabel(report.meta.get("x_label") or "x")
+
+
+def _draw_bars(ax: Any, report: Report, task: str, metric: str, color: dict[str, Any]) -> None:
+    """One bar per variant with p20-p80 error bars."""
+    labels = [label for label in report.variants if task in report.cells.get(label, {})]
+    stats = [report.cells[label][task][metric] for label in labels]
+    means = [s["mean"] for s in stats]
+    errors = [
+        [m - s["p20"] for m, s in zip(means, stats, strict=True)],
+        [s["p80"] - m for m, s in zip(means, stats, strict=True)],
+    ]
+    ax.bar(
+        range(len(labels)),
+        means,
+        yerr=errors,
+        capsize=3,
+        color=[color[report.variants[label]["series"]] for label in labels],
+    )
+    ax.set_xticks(range(len(labels)), labels, rotation=35, ha="right", fontsize=7)
 
 
 def write_report(results_dir: str | Path) -> Report:

@@ -152,3 +152,11 @@ def test_a_learned_model_without_a_preset_step_runs_the_env_at_its_data_step(tmp
     evaluate(small(model=str(tmp_path / "model"), episodes=1), planner, out_dir=out, progress=False)
     assert json.loads((out / "config.json").read_text())["env_kwargs"]["control_timestep"] == pytest.approx(0.02)
     assert json.loads((out / "episodes.jsonl").read_text())["steps"] == 10  # 0.2 s at 0.02 s
+
+
+def test_a_corrupt_config_next_to_finished_episodes_is_a_one_line_error(tmp_path):
+    out = tmp_path / "run"
+    evaluate(small(episodes=1), PLANNER, out_dir=out, progress=False)
+    (out / "config.json").write_text("{trunc")
+    with pytest.raises(ValueError, match=r"config.json is corrupt \(JSONDecodeError: .*\); delete .* evaluation over"):
+        evaluate(small(episodes=1), PLANNER, out_dir=out, progress=False)
