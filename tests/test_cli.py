@@ -45,8 +45,6 @@ def test_errors_exit_with_code_2(capsys):
 def test_a_task_without_a_preset_runs_collect_train_evaluate_with_no_step_flags(tmp_path, capsys):
     """pendulum-swingup has no Table 1 preset; dm_control steps it every 0.02 s. The model's step follows the
     dataset's control step and the evaluation's environment follows the model's data step."""
-    from mbrl_gym.models.checkpoint import read_meta
-
     tiny = json.dumps({"learning_starts": 20, "batch_size": 16, "policy_kwargs": {"net_arch": [16, 16]}})
     fast = ["--no-progress", "--threads", "1"]
     collect = ["collect", "--task", "pendulum-swingup", "--timesteps", "40", "--snapshots", "2"]
@@ -55,7 +53,7 @@ def test_a_task_without_a_preset_runs_collect_train_evaluate_with_no_step_flags(
     train = ["train-model", "--dataset", str(tmp_path / "data"), "--updates", "10", "--eval-every", "10"]
     train += ["--members", "2", "--hidden", "16", "--horizon", "2"]
     assert main([*train, "--out", str(tmp_path / "model"), *fast]) == 0
-    meta = read_meta(tmp_path / "model" / "model.pt")
+    meta = json.loads((tmp_path / "model" / "model.json").read_text())  # the checkpoint's readable metadata
     assert meta["model_config"]["dt"] == pytest.approx(0.02) and meta["meta"]["action_substeps"] == 1
     evaluate = ["evaluate", "--task", "pendulum-swingup", "--model", str(tmp_path / "model"), "--episodes", "1"]
     evaluate += ["--time-limit-s", "0.1", "--n-particles", "10"]

@@ -107,8 +107,10 @@ class RunFolder:
             ValueError: the folder holds results of another config; names every field that differs.
         """
         self.create()
-        saved = self.saved_config()
-        if saved is not None and has_results:
+        new = not self.path(CONFIG_FILE).exists()
+        # Without results the recorded config binds nothing, so an unreadable one is simply replaced.
+        saved = self.saved_config() if has_results else None
+        if saved is not None:
             changed = config_differences(compared(saved), compared(_as_json(config)))
             if changed:
                 raise ValueError(
@@ -117,7 +119,7 @@ class RunFolder:
                     f"{self.remedy}"
                 )
         atomic_write_json(self.path(CONFIG_FILE), config)
-        return saved is None
+        return new
 
     # -- state files -----------------------------------------------------------------------------
 

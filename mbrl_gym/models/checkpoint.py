@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import io
-import json
 from pathlib import Path
 from typing import Any
 
@@ -91,8 +90,3 @@ def load_model(
         reason = " ".join(str(error).split())
         raise ValueError(f"{path}: weights do not fit the stored configuration ({reason}); {remedy}") from None
     return model.to(device).eval(), payload["meta"]
-
-
-def read_meta(path: str | Path) -> dict[str, Any]:
-    """The readable metadata next to a checkpoint, without loading weights."""
-    return json.loads(Path(path).with_suffix(".json").read_text())

@@ -99,3 +99,12 @@ def test_the_lock_keeps_out_a_live_process_and_takes_over_a_stale_one(tmp_path):
     lock.write_text(str(os.getpid()))  # left by a killed run whose pid this process now has (a new container)
     with folder.lock():
         pass
+
+
+def test_a_corrupt_config_binds_only_a_folder_with_results(tmp_path):
+    folder = RunFolder(tmp_path, "evaluation")
+    (tmp_path / "config.json").write_text("{not json")
+    with pytest.raises(ValueError, match="config.json is corrupt"):
+        folder.claim({"seed": 0}, results="2 finished episode(s)")
+    assert folder.claim({"seed": 0}, has_results=False) is False  # replaced, not new: a config was there
+    assert folder.saved_config() == {"seed": 0}
