@@ -67,7 +67,7 @@ def _cmd_envs(args: argparse.Namespace) -> int:
         steps = "inf" if r["steps"] is None else str(r["steps"])
         print(f"{r['id']:40s} {r['obs']:4d} {r['act']:4d} {r['control_dt']:10g} {steps:>6s}  {r['batched_reward']}")
     print(
-        f"\n{len(rows)} tasks; batched_reward: exact = dm_control's reward, dense = smooth surrogate of a"
+        f"\n{len(rows)} tasks; batched_reward: exact = dm_control's reward, surrogate = smooth stand-in for a"
         " sparse one, approx = stand-in for an unobserved quantity, none = dm_control's reward only"
     )
     return 0
