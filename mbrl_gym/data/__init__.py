@@ -33,6 +33,7 @@ _EXPORTS = {
     "WindowSet": "mbrl_gym.data.windows",
     "Windows": "mbrl_gym.data.windows",
     "collect": "mbrl_gym.data.collection",
+    "collection_config": "mbrl_gym.data.collection_state",
     "collection_dataset_path": "mbrl_gym.data.collection_state",
     "derive_seed": "mbrl_gym.data.wrappers",
     "episodes_from_transitions": "mbrl_gym.data.callbacks",
@@ -59,7 +60,7 @@ if TYPE_CHECKING:
     )
     from mbrl_gym.data.collection import Collector, CollectResult, collect
     from mbrl_gym.data.collection_plan import CollectionPlan, plan_collection
-    from mbrl_gym.data.collection_state import CollectionState, collection_dataset_path
+    from mbrl_gym.data.collection_state import CollectionState, collection_config, collection_dataset_path
     from mbrl_gym.data.config import CollectConfig
     from mbrl_gym.data.episode import Episode
     from mbrl_gym.data.loader import DatasetInfo, EpisodeDataset, load_episodes, split_episodes
@@ -103,6 +104,7 @@ __all__ = [
     "WindowSet",
     "Windows",
     "collect",
+    "collection_config",
     "collection_dataset_path",
     "derive_seed",
     "episodes_from_transitions",

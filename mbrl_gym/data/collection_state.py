@@ -157,3 +157,14 @@ def collection_dataset_path(folder: str | Path) -> Path | None:
     if not state.dataset_path:
         raise ValueError(f"{root} is a collection that has not finished writing its dataset; rerun collect")
     return root / state.dataset_path
+
+
+def collection_config(folder: str | Path) -> dict[str, Any] | None:
+    """The config a collection folder was started with (``CollectConfig.to_dict`` form), None where there is none.
+
+    ``CollectConfig.from_dict`` of it resumes that collection (``collect`` returns at once where it finished).
+
+    Raises:
+        ValueError: the recorded config is corrupt; names the file and the remedy.
+    """
+    return collection_folder(folder).saved_config()

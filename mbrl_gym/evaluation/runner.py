@@ -6,7 +6,7 @@ import contextlib
 import csv
 import io
 import json
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -269,6 +269,17 @@ def _model_record(model: str) -> dict[str, Any]:
         )
     digest = hashlib.sha256(path.read_bytes()).hexdigest()[:16]
     return {"path": str(path), "sha256_16": digest}
+
+
+def finished_episodes(out_dir: str | Path, seeds: Iterable[int] | None = None) -> list[EpisodeResult]:
+    """The episodes an evaluation folder has finished, by seed (all of them, or those of ``seeds``).
+
+    Raises:
+        ValueError: a line of ``episodes.jsonl`` is not an episode record; names the line.
+    """
+    results = _read_episodes(Path(out_dir) / EPISODES_FILE)
+    wanted = None if seeds is None else set(seeds)
+    return sorted((r for r in results if wanted is None or r.seed in wanted), key=lambda r: r.seed)
 
 
 def _read_episodes(path: Path) -> list[EpisodeResult]:

@@ -48,7 +48,7 @@ def run_dataset(job: dict[str, Any]) -> dict[str, Any]:
     """Make sure ``job["path"]`` holds a finished dataset: collect it if missing, finish an interrupted
     collection with its own stored config, or use a given Minari dataset as it is."""
     from mbrl_gym.common.io import atomic_write_json
-    from mbrl_gym.data import CollectConfig, collect
+    from mbrl_gym.data import CollectConfig, collect, collection_config
 
     path = Path(job["path"])
     marker_path = Path(job["marker"])
@@ -56,9 +56,9 @@ def run_dataset(job: dict[str, Any]) -> dict[str, Any]:
     if marker is not None:
         return {**marker["result"], "cached": True}
     started = time.perf_counter()
-    stored = path / "config.json"
-    if stored.exists():
-        config = CollectConfig.load(stored)  # the folder's own config: collect() resumes or returns at once
+    stored = collection_config(path)
+    if stored is not None:
+        config = CollectConfig.from_dict(stored)  # the folder's own config: collect() resumes or returns at once
     elif path.exists() or job["collect"] is None:
         if not path.exists():
             raise FileNotFoundError(f"dataset {str(path)!r} does not exist")
@@ -113,7 +113,7 @@ def _scalars(metrics: dict[str, Any]) -> dict[str, Any]:
 
 def run_evaluation(job: dict[str, Any]) -> dict[str, Any]:
     """Evaluate (or resume) a run: ``job`` holds ``evaluation`` and ``planner`` dicts and ``eval_dir``."""
-    from mbrl_gym.evaluation import EvaluationConfig, evaluate
+    from mbrl_gym.evaluation import EvaluationConfig, evaluate, finished_episodes
     from mbrl_gym.planning.config import PlannerConfig
 
     started = time.perf_counter()
@@ -121,15 +121,12 @@ def run_evaluation(job: dict[str, Any]) -> dict[str, Any]:
     planner = PlannerConfig.from_dict(job["planner"])
     summary = evaluate(config, planner, out_dir=job["eval_dir"], progress=False)
     episodes = []
-    wanted = {config.seed + i for i in range(config.episodes)}
-    for line in (Path(job["eval_dir"]) / "episodes.jsonl").read_text().splitlines():
-        if line.strip():
-            record = json.loads(line)
-            if record["seed"] in wanted:
-                record.pop("reward_discrepancy", None)  # kept in the evaluation folder; too long for a summary
-                episodes.append(record)
+    for result in finished_episodes(job["eval_dir"], seeds=range(config.seed, config.seed + config.episodes)):
+        record = result.to_dict()
+        record.pop("reward_discrepancy", None)  # kept in the evaluation folder; too long for a summary
+        episodes.append(record)
     return {
         "summary": summary,
-        "episodes": sorted(episodes, key=lambda e: e["seed"]),
+        "episodes": episodes,
         "wall_s": time.perf_counter() - started,
     }

@@ -86,3 +86,15 @@ def test_the_dataset_of_a_collection_folder_is_found_through_its_progress(tmp_pa
     (tmp_path / "progress.json").write_text(json.dumps({**LEGACY, "dataset_path": None}))
     with pytest.raises(ValueError, match="is a collection that has not finished writing its dataset; rerun collect"):
         collection_dataset_path(tmp_path)
+
+
+def test_collection_config_is_what_the_folder_was_started_with(tmp_path):
+    from mbrl_gym.data import CollectConfig, collection_config
+
+    assert collection_config(tmp_path) is None
+    config = CollectConfig(task="cartpole-swingup", total_timesteps=100)
+    (tmp_path / "config.json").write_text(config.to_json())
+    assert CollectConfig.from_dict(collection_config(tmp_path)) == config
+    (tmp_path / "config.json").write_text("{")
+    with pytest.raises(ValueError, match="config.json is corrupt"):
+        collection_config(tmp_path)

@@ -160,3 +160,18 @@ def test_a_corrupt_config_next_to_finished_episodes_is_a_one_line_error(tmp_path
     (out / "config.json").write_text("{trunc")
     with pytest.raises(ValueError, match=r"config.json is corrupt \(JSONDecodeError: .*\); delete .* evaluation over"):
         evaluate(small(episodes=1), PLANNER, out_dir=out, progress=False)
+
+
+def test_finished_episodes_reads_the_folder_by_seed(tmp_path):
+    import json
+
+    from mbrl_gym.evaluation import EpisodeResult, finished_episodes
+
+    assert finished_episodes(tmp_path) == []
+    records = [
+        EpisodeResult(seed=s, score=s * 10.0, task_score=1.0, steps=5, wall_s=0.1, replan_time_s=0.01)
+        for s in (3, 1, 2)
+    ]
+    (tmp_path / "episodes.jsonl").write_text("".join(json.dumps(r.to_dict()) + "\n" for r in records))
+    assert [r.seed for r in finished_episodes(tmp_path)] == [1, 2, 3]
+    assert [r.score for r in finished_episodes(tmp_path, seeds=range(2, 4))] == [20.0, 30.0]
