@@ -165,6 +165,7 @@ def _cmd_collect(args: argparse.Namespace) -> int:
         time_limit_s=args.time_limit_s,
         reward=args.reward,
         n_envs=args.n_envs,
+        action_repeat=args.action_repeat,
         hyperparams=hyperparams,
         deterministic_rollouts=args.deterministic,
         dataset_id=args.dataset_id,
@@ -294,7 +295,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("collect", help="train an SB3 agent, roll out its snapshots, write a Minari dataset")
     p.add_argument("--task", required=True, help="e.g. cartpole-swingup")
     p.add_argument("--algo", default="sac", choices=["sac", "td3", "ppo", "tqc"])
-    p.add_argument("--timesteps", type=int, default=100_000, help="training environment steps")
+    p.add_argument("--timesteps", type=int, default=100_000, help="training control steps (the dataset's steps)")
     p.add_argument("--snapshots", type=int, default=5, help="policy snapshots, evenly spaced, the first early")
     p.add_argument("--episodes-per-snapshot", type=int, default=100)
     p.add_argument("--first-snapshot", type=int, help="timestep of the first snapshot (default 2%% of training)")
@@ -304,6 +305,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--time-limit-s", type=float, help="episode length in s (default: dm_control's)")
     p.add_argument("--reward", choices=["dense", "task"], help="the reward trained on (both are recorded)")
     p.add_argument("--n-envs", type=int, default=1, help="training envs (DummyVecEnv)")
+    p.add_argument("--action-repeat", type=int, default=1, help="control steps per agent decision (all recorded)")
     p.add_argument("--hyperparams", help="algorithm kwargs as JSON, e.g. '{\"learning_starts\": 1000}'")
     p.add_argument("--deterministic", action="store_true", help="roll out mean actions instead of sampling")
     p.add_argument("--dataset-id", help="Minari id (default mbrl_gym/<task>-<algo>-v0)")

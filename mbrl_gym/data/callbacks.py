@@ -136,6 +136,9 @@ class TransitionLogger(BaseCallback):
     Observations and rewards are what the VecEnv returns: normalised if it is a ``VecNormalize``, and
     rewards rounded to float32 by SB3's VecEnvs (the info entries keep the env's float64 values).
 
+    Where the envs hold actions for several steps (``ActionRepeat`` with ``record_steps``), each control
+    step is a transition of its own (the held action, its own reward and observation), as in rollouts.
+
     Args:
         info_keys: per-step info entries to keep (missing ones are skipped).
         chunk_steps: vectorised steps gathered into one block of arrays at a time (memory, not results).
@@ -197,7 +200,10 @@ class TransitionLogger(BaseCallback):
         for key in self.info_keys:
             if all(key in info for info in infos):
                 step[key] = np.asarray([info[key] for info in infos], dtype=np.float64)
-        self._steps.append(step)
+        if "inner_steps" in infos[0]:
+            self._steps.extend(_split_inner_steps(step, infos, self.info_keys))
+        else:
+            self._steps.append(step)
         if len(self._steps) >= self.chunk_steps:
             self._compact()
         for i, done in enumerate(dones):
@@ -332,3 +338,36 @@ def episodes_from_transitions(data: dict[str, np.ndarray], include_unfinished: b
             )
         )
     return result
+
+
+def _split_inner_steps(
+    step: dict[str, Any], infos: Sequence[dict[str, Any]], info_keys: Sequence[str]
+) -> list[dict[str, Any]]:
+    """One vectorised agent step of held actions as its control steps (``ActionRepeat``'s ``inner_steps``)."""
+    inner = [info["inner_steps"] for info in infos]
+    counts = {len(s["rewards"]) for s in inner}
+    if len(counts) != 1:
+        raise RuntimeError(f"training envs held an action for different numbers of steps {sorted(counts)}")
+    m = counts.pop()
+    steps = []
+    for j in range(m):
+        last = j == m - 1
+        sub = {
+            "observations": step["observations"] if j == 0 else np.stack([s["observations"][j - 1] for s in inner]),
+            "actions": step["actions"],
+            # Rounded as SB3's VecEnv rounds the agent's reward, so every logged reward is alike.
+            "rewards": np.asarray([s["rewards"][j] for s in inner], dtype=np.float32).astype(np.float64),
+            "next_observations": step["next_observations"] if last else np.stack([s["observations"][j] for s in inner]),
+            "terminations": step["terminations"] if last else np.zeros_like(step["terminations"]),
+            "truncations": step["truncations"] if last else np.zeros_like(step["truncations"]),
+            "episode": step["episode"],
+            "timestep": step["timestep"],
+        }
+        if "states" in step:
+            sub["states"] = step["states"] if j == 0 else np.stack([s["infos"][j - 1]["state"] for s in inner])
+            sub["next_states"] = np.stack([s["infos"][j]["state"] for s in inner])
+        for key in info_keys:
+            if all(key in s["infos"][j] for s in inner):
+                sub[key] = np.asarray([s["infos"][j][key] for s in inner], dtype=np.float64)
+        steps.append(sub)
+    return steps

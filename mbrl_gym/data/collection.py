@@ -34,6 +34,7 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 
 from mbrl_gym.common.io import atomic_write_bytes
+from mbrl_gym.common.run_folder import comparable
 from mbrl_gym.data.agents import algorithm_class, describe_hyperparams
 from mbrl_gym.data.callbacks import TqdmProgress, TransitionLogger, save_model_atomic, training_return
 from mbrl_gym.data.collection_plan import CollectionPlan, plan_collection, resolve_collection
@@ -154,7 +155,7 @@ class Collector:
         config, plan = self.config, self.plan
         try:
             with self.folder.lock():
-                self.folder.claim(config.comparable())
+                self.folder.claim(config.comparable(), compared=_compared)
                 if plan.total_timesteps != config.total_timesteps:
                     self.log(
                         f"training for {plan.total_timesteps} timesteps "
@@ -178,7 +179,8 @@ class Collector:
         started = time.perf_counter()
         stretch = start_stretch(config, self.plan, self.folder, self.state)
         try:
-            model, target = stretch.model, self.plan.snapshot_steps[index]
+            # SB3 counts the agent's decisions; snapshots are placed in control steps (equal without repeats).
+            model, target = stretch.model, self.plan.snapshot_decisions[index]
             logger = TransitionLogger() if config.log_transitions else None
             model.learn(
                 target - model.num_timesteps,
@@ -188,7 +190,7 @@ class Collector:
             )
             if model.num_timesteps != target:
                 raise RuntimeError(
-                    f"training stopped at timestep {model.num_timesteps}, not at the snapshot's {target}"
+                    f"training stopped at decision {model.num_timesteps}, not at the snapshot's {target}"
                 )
             path = f"snapshots/snapshot_{index}.zip"
             save_model_atomic(model, self.folder.path(path))
@@ -200,7 +202,7 @@ class Collector:
             mean_return, mean_score, n_episodes = training_return(model, config.return_window)
             snapshot = CollectedSnapshot(
                 index=index,
-                timestep=int(model.num_timesteps),
+                timestep=self.plan.snapshot_steps[index],
                 mean_return=mean_return,
                 mean_score=mean_score,
                 n_episodes=n_episodes,
@@ -221,7 +223,7 @@ class Collector:
         if self.progress:
             n = len(self.plan.snapshot_steps)
             label = f"training {self.config.algo.upper()} (snapshot {index + 1}/{n})"
-            callbacks.append(TqdmProgress(self.plan.total_timesteps, label))
+            callbacks.append(TqdmProgress(self.plan.total_decisions, label))
         if logger is not None:
             callbacks.append(logger)
         if self.callback is not None:
@@ -288,6 +290,7 @@ class Collector:
             deterministic=config.deterministic_rollouts,
             action_seed=derive_seed(config.seed, _ROLLOUT_ACTIONS, index, episode_index),
             action_noise=noise,
+            action_repeat=config.action_repeat,
         )
         timestep = self.state.snapshots[index].timestep
         episode.id = index * config.episodes_per_snapshot + episode_index
@@ -341,6 +344,14 @@ class Collector:
                 writer.add_scalar("snapshots/task_score_mean", s["task_score"]["mean"], s["timestep"])
         finally:
             writer.close()
+
+
+def _compared(record: dict[str, Any]) -> dict[str, Any]:
+    """The part of a recorded config a rerun must match; folders from before ``action_repeat`` had none (= 1)."""
+    plain = comparable(record)
+    if plain.get("action_repeat") == 1:
+        del plain["action_repeat"]
+    return plain
 
 
 def collect(

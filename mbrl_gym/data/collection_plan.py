@@ -32,10 +32,13 @@ class CollectionPlan:
         env_id, env_kwargs: ``gym.make`` arguments.
         episode_steps: control steps per episode.
         control_dt, physics_dt: seconds per control step and per physics step.
-        granularity: timesteps between points where a snapshot can fall.
-        total_timesteps: the training budget after rounding to ``granularity``.
-        snapshot_steps: the snapshots' timesteps.
+        granularity: timesteps (control steps) between points where a snapshot can fall.
+        total_timesteps: the training budget in control steps after rounding to ``granularity``.
+        snapshot_steps: the snapshots' timesteps (control steps).
         device: the agent's torch device, resolved (``"cpu"``, ``"cuda"``, ``"cuda:1"``).
+        action_repeat: control steps per agent decision.
+        snapshot_decisions: the agent's decisions (SB3's ``num_timesteps``) at each snapshot; equal to
+            ``snapshot_steps`` where ``action_repeat`` is 1.
     """
 
     env_id: str
@@ -47,6 +50,13 @@ class CollectionPlan:
     total_timesteps: int
     snapshot_steps: tuple[int, ...]
     device: str = "cpu"
+    action_repeat: int = 1
+    snapshot_decisions: tuple[int, ...] = ()
+
+    @property
+    def total_decisions(self) -> int:
+        """The agent's decisions over the whole training run (SB3's ``total_timesteps``)."""
+        return self.snapshot_decisions[-1] if self.snapshot_decisions else self.total_timesteps
 
     def make_env(self) -> gym.Env:
         """A new environment of the collection's task, as ``gym.make`` builds it from the plan."""
@@ -78,6 +88,7 @@ def resolve_collection(config: CollectConfig) -> tuple[CollectionPlan, gym.Env]:
             raise ValueError(f"{config.task} has no time limit; give time_limit_s so episodes end")
         episode_steps = int(base.max_episode_steps)
         granularity, total, steps = _snapshot_steps(config, episode_steps)
+        decisions = [decisions_at(s, episode_steps, config.action_repeat) for s in steps]
         plan = CollectionPlan(
             env_id=env_id,
             env_kwargs=kwargs,
@@ -88,6 +99,8 @@ def resolve_collection(config: CollectConfig) -> tuple[CollectionPlan, gym.Env]:
             total_timesteps=int(total),
             snapshot_steps=tuple(int(s) for s in steps),
             device=device,
+            action_repeat=config.action_repeat,
+            snapshot_decisions=tuple(decisions),
         )
     except BaseException:
         env.close()
@@ -95,14 +108,32 @@ def resolve_collection(config: CollectConfig) -> tuple[CollectionPlan, gym.Env]:
     return plan, env
 
 
+def decisions_at(timestep: int, episode_steps: int, action_repeat: int) -> int:
+    """The agent's decisions in ``timestep`` control steps of whole episodes (or of whole repeats).
+
+    An episode of ``T`` control steps takes ``ceil(T / action_repeat)`` decisions: where the repeat
+    does not divide ``T``, the episode's last decision is cut short by the time limit.
+    """
+    episodes, rest = divmod(int(timestep), episode_steps)
+    return episodes * -(-episode_steps // action_repeat) + -(-rest // action_repeat)
+
+
 def _snapshot_steps(config: CollectConfig, episode_steps: int) -> tuple[int, int, list[int]]:
     """``(granularity, total timesteps, snapshot timesteps)``: snapshots fall where training can pause."""
+    repeat = config.action_repeat
     if is_off_policy(config.algo):
         # Snapshots (and the checkpoints training resumes from) fall between whole training episodes.
         granularity, unit = episode_steps * config.n_envs, f"one training episode ({episode_steps} steps)"
     else:
+        if episode_steps % repeat:
+            raise ValueError(
+                f"action_repeat={repeat} does not divide the {episode_steps}-step episodes, so {config.algo.upper()}'s "
+                "rollouts would not fall on whole control steps; choose a divisor or an off-policy algorithm"
+            )
         n_steps = int(config.hyperparams.get("n_steps", _default_arg(config.algo, "n_steps")))
-        granularity, unit = n_steps * config.n_envs, f"one rollout ({n_steps} steps)"
+        granularity, unit = n_steps * config.n_envs * repeat, f"one rollout ({n_steps} steps)"
+        if repeat > 1:
+            unit = f"one rollout ({n_steps} decisions of {repeat} steps)"
     if config.n_envs > 1:
         unit += f" x {config.n_envs} envs"
     if config.snapshot_steps is not None:

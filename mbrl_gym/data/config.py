@@ -18,13 +18,14 @@ class CollectConfig(JsonConfig):
     Attributes:
         task: the task, e.g. ``"cartpole-swingup"``.
         algo: ``"sac"`` (default), ``"td3"``, ``"ppo"`` or ``"tqc"`` (sb3-contrib).
-        total_timesteps: training budget in environment steps (over all training envs); rounded down to
-            whole training episodes (off-policy) or PPO rollouts, since snapshots fall on those.
+        total_timesteps: training budget in control steps (the dataset's steps, over all training envs),
+            whatever ``action_repeat`` is; rounded down to whole training episodes (off-policy) or PPO
+            rollouts, since snapshots fall on those.
         n_snapshots: policies saved during training and rolled out (the last at the end).
         episodes_per_snapshot: rollout episodes recorded per snapshot.
         first_snapshot: timestep of the first snapshot; default 2% of training, so the first snapshot
             acts almost at random.
-        snapshot_steps: explicit snapshot timesteps instead of evenly spaced ones (then ``n_snapshots``
+        snapshot_steps: explicit snapshot timesteps (control steps) instead of evenly spaced ones (then ``n_snapshots``
             must equal their number and ``total_timesteps`` their last).
         seed: seeds training (SB3 and the training envs' initial states) and the rollouts.
         control_dt: the environment's control step in seconds (default dm_control's).
@@ -32,7 +33,11 @@ class CollectConfig(JsonConfig):
         reward: the reward the agent trains on: ``"dense"`` (the task's batched reward) or ``"task"``
             (dm_control's); None picks dense where the task has one. Both are recorded either way.
         n_envs: training environments stepped together (a DummyVecEnv).
-        hyperparams: keyword arguments for the algorithm (JSON values), over collection's defaults.
+        action_repeat: control steps the agent holds each action for (training and rollouts): it decides
+            every ``action_repeat`` control steps and learns from the sum of their rewards, while the
+            dataset still records every control step. 1 (default) decides every step.
+        hyperparams: keyword arguments for the algorithm (JSON values), over collection's defaults;
+            counts in them (``learning_starts``, ``train_freq``, ``n_steps``) are agent decisions.
         deterministic_rollouts: roll the snapshots out with their mean action instead of sampling.
         action_noise_sigma: TD3's Gaussian exploration noise (training and stochastic rollouts), in units
             of half the action range.
@@ -56,6 +61,7 @@ class CollectConfig(JsonConfig):
     time_limit_s: float | None = None
     reward: str | None = None
     n_envs: int = 1
+    action_repeat: int = 1
     hyperparams: dict[str, Any] = field(default_factory=dict)
     deterministic_rollouts: bool = False
     action_noise_sigma: float = 0.1
@@ -70,7 +76,14 @@ class CollectConfig(JsonConfig):
         object.__setattr__(self, "task", f"{domain}-{task}")
         object.__setattr__(self, "algo", self.algo.lower())
         algorithm_class(self.algo)  # ValueError naming an unknown algorithm
-        for name in ("total_timesteps", "n_snapshots", "episodes_per_snapshot", "n_envs", "return_window"):
+        for name in (
+            "total_timesteps",
+            "n_snapshots",
+            "episodes_per_snapshot",
+            "n_envs",
+            "return_window",
+            "action_repeat",
+        ):
             value = getattr(self, name)
             if value < 1:
                 raise ValueError(f"CollectConfig.{name} must be a positive integer, got {value!r}")

@@ -175,6 +175,10 @@ def collection_metadata(
         "snapshots": [s.to_dict() for s in state.snapshots],
         "snapshot_steps": list(plan.snapshot_steps),
         "total_timesteps": plan.total_timesteps,
+        # The agent decides every action_repeat control steps (training and rollouts); every step is recorded.
+        "action_repeat": plan.action_repeat,
+        "agent_dt": plan.action_repeat * plan.control_dt,
+        "snapshot_decisions": list(plan.snapshot_decisions),
         "episodes_per_snapshot": config.episodes_per_snapshot,
         "deterministic_rollouts": config.deterministic_rollouts,
         "infos": {

@@ -27,6 +27,7 @@ def record_episode(
     deterministic: bool = False,
     action_seed: int | None = None,
     action_noise: float = 0.0,
+    action_repeat: int = 1,
 ) -> Episode:
     """Run one episode of ``policy`` from ``env.reset(seed=seed)`` and record it.
 
@@ -40,19 +41,20 @@ def record_episode(
             so the episode is reproducible on its own, whatever ran before it.
         action_noise: Gaussian noise added to each action, in units of half the action range (for
             agents such as TD3 whose policy is deterministic); the sum is clipped to the bounds.
+        action_repeat: the policy decides every ``action_repeat`` steps and its action (noise included) is
+            held in between; every step is recorded, each with its own observation, reward and state.
 
     Returns:
         The ``Episode``; ``infos`` also holds every per-step float entry of the env's info
         (``task_reward``, ``dense_reward``), ``metadata`` the final ``score``/``task_score``/``dense_score``
         where the env reports them, and ``wall_s``.
     """
-    base = env.unwrapped
-    get_state = getattr(base, "get_state", None)
+    if action_repeat < 1:
+        raise ValueError(f"action_repeat must be a positive number of steps, got {action_repeat!r}")
+    get_state = getattr(env.unwrapped, "get_state", None)
     rng = np.random.default_rng(action_seed)
     if action_seed is not None:
-        import torch
-
-        torch.manual_seed(action_seed)
+        _seed_torch(action_seed)
     low, high = _action_bounds(env)
     started = time.perf_counter()
     obs, _ = env.reset(seed=seed)
@@ -64,12 +66,12 @@ def record_episode(
     info: dict[str, Any] = {}
     done = False
     while not done:
-        action, _ = policy.predict(obs, episode_start=episode_start, deterministic=deterministic)
-        episode_start[:] = False
-        action = np.asarray(action, dtype=np.float32).reshape(env.action_space.shape)
-        if action_noise > 0:
-            noise = rng.normal(0.0, action_noise, size=action.shape) * (high - low) / 2
-            action = np.clip(action + noise, low, high).astype(np.float32)
+        if len(actions) % action_repeat == 0:
+            action, _ = policy.predict(obs, episode_start=episode_start, deterministic=deterministic)
+            episode_start[:] = False
+            action = np.asarray(action, dtype=np.float32).reshape(env.action_space.shape)
+            if action_noise > 0:
+                action = _add_noise(action, rng, action_noise, low, high)
         obs, reward, terminated, truncated, info = env.step(action)
         observations.append(obs)
         actions.append(action)
@@ -82,9 +84,7 @@ def record_episode(
         if get_state is not None:
             states.append(get_state())
         done = terminated or truncated
-    infos = {
-        key: np.asarray(values, dtype=np.float64) for key, values in step_infos.items() if len(values) == len(actions)
-    }
+    infos = {k: np.asarray(v, dtype=np.float64) for k, v in step_infos.items() if len(v) == len(actions)}
     if states:
         infos["state"] = np.stack(states)
     metadata: dict[str, Any] = {k: float(info[k]) for k in ("score", "task_score", "dense_score") if k in info}
@@ -99,6 +99,18 @@ def record_episode(
         seed=int(seed),
         metadata=metadata,
     )
+
+
+def _seed_torch(seed: int) -> None:
+    import torch  # on first use: importing this module stays light
+
+    torch.manual_seed(seed)
+
+
+def _add_noise(action: np.ndarray, rng: np.random.Generator, sigma: float, low: np.ndarray, high: np.ndarray):
+    """``action`` plus Gaussian noise of ``sigma`` half action ranges, clipped to the bounds."""
+    noise = rng.normal(0.0, sigma, size=action.shape) * (high - low) / 2
+    return np.clip(action + noise, low, high).astype(np.float32)
 
 
 def _action_bounds(env: gym.Env) -> tuple[np.ndarray, np.ndarray]:

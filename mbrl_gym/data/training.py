@@ -28,7 +28,7 @@ from mbrl_gym.data.agents import algorithm_class, default_hyperparams, make_acti
 from mbrl_gym.data.collection_plan import CollectionPlan
 from mbrl_gym.data.collection_state import Checkpoint, CollectionState
 from mbrl_gym.data.config import CollectConfig
-from mbrl_gym.data.wrappers import EpisodeSeeds, RecordSimState
+from mbrl_gym.data.wrappers import ActionRepeat, EpisodeSeeds, RecordSimState
 
 
 @dataclass
@@ -70,7 +70,7 @@ def start_stretch(
     cls = algorithm_class(config.algo)
     if saved is None:
         # A deep copy: SB3 edits policy_kwargs in place (adds use_sde), which would change the config.
-        hyperparams = {**default_hyperparams(config.algo, plan.total_timesteps), **copy.deepcopy(config.hyperparams)}
+        hyperparams = {**default_hyperparams(config.algo, plan.total_decisions), **copy.deepcopy(config.hyperparams)}
         assert env.action_space.shape is not None  # a Box: DMCEnv's action space
         noise = make_action_noise(config.algo, config.action_noise_sigma, env.action_space.shape[0])
         if noise is not None:
@@ -99,14 +99,21 @@ def start_stretch(
 def training_envs(
     config: CollectConfig, plan: CollectionPlan, next_episodes: list[int]
 ) -> tuple[DummyVecEnv, list[EpisodeSeeds]]:
-    """``config.n_envs`` training envs, each reseeding its resets from its next episode index on."""
+    """``config.n_envs`` training envs, each reseeding its resets from its next episode index on.
+
+    With ``config.action_repeat`` > 1 each env holds the agent's actions (``ActionRepeat``).
+    """
     seeders: list[EpisodeSeeds] = []
 
     def make(index: int):
         def build() -> gym.Env:
             seeded = EpisodeSeeds(plan.make_env(), config.seed, index, next_episodes[index])
             seeders.append(seeded)
-            return Monitor(RecordSimState(seeded) if config.log_transitions else seeded)
+            monitored = Monitor(RecordSimState(seeded) if config.log_transitions else seeded)
+            if config.action_repeat == 1:
+                return monitored
+            # Outside the Monitor, which so counts control steps: training scores stay per control step.
+            return ActionRepeat(monitored, config.action_repeat, record_steps=config.log_transitions)
 
         return build
 

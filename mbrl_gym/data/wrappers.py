@@ -63,3 +63,44 @@ class RecordSimState(gym.Wrapper):
     def step(self, action: Any):
         obs, reward, terminated, truncated, info = self.env.step(action)
         return obs, reward, terminated, truncated, {**info, "state": self._get_state()}
+
+
+class ActionRepeat(gym.Wrapper):
+    """Holds each action for ``repeat`` steps of the wrapped env; the agent sees one step per decision.
+
+    The returned observation, flags and info are the last inner step's, the reward is the sum of the
+    inner rewards (the usual choice: the return of an episode is unchanged). An episode that ends within
+    a repeat (a time limit of ``T`` steps that ``repeat`` does not divide) ends the repeat there: the
+    last decision of such an episode holds its action for ``T % repeat`` steps.
+
+    Args:
+        env: the environment (its steps are the dataset's control steps).
+        repeat: control steps per decision (1 changes nothing).
+        record_steps: also put every inner step in ``info["inner_steps"]`` (``observations`` [m, O],
+            ``rewards`` [m], and ``infos``: each inner step's info), for a log of every control step.
+    """
+
+    def __init__(self, env: gym.Env, repeat: int, record_steps: bool = False):
+        super().__init__(env)
+        if int(repeat) < 1:
+            raise ValueError(f"ActionRepeat.repeat must be a positive number of steps, got {repeat!r}")
+        self.repeat = int(repeat)
+        self.record_steps = bool(record_steps)
+
+    def step(self, action: Any):
+        total = 0.0
+        observations: list[Any] = []
+        rewards: list[float] = []
+        infos: list[dict[str, Any]] = []
+        for _ in range(self.repeat):
+            obs, reward, terminated, truncated, info = self.env.step(action)
+            total += float(reward)
+            if self.record_steps:
+                observations.append(obs)
+                rewards.append(float(reward))
+                infos.append(info)
+            if terminated or truncated:
+                break
+        if self.record_steps:
+            info = {**info, "inner_steps": {"observations": np.stack(observations), "rewards": rewards, "infos": infos}}
+        return obs, total, terminated, truncated, info
