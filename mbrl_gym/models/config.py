@@ -7,6 +7,7 @@ from typing import Literal
 
 from mbrl_gym.common.config import JsonConfig
 from mbrl_gym.envs.task_spec import parse_task_name
+from mbrl_gym.models.precision import Precision
 
 ModelKind = Literal["deterministic", "stochastic"]
 ACTIVATIONS = ("silu", "relu", "elu")
@@ -73,6 +74,13 @@ class TrainingConfig(JsonConfig):
         trajectory_horizon_s: length of the open-loop test trajectories of the main MSE, seconds.
         seed: seeds initialisation and minibatches.
         device: ``"auto"`` (CUDA when present), ``"cpu"`` or ``"cuda"``.
+        precision: the arithmetic of the updates: ``"fp32"``; ``"bf16"`` (matrix products in bfloat16
+            under autocast, fp32 weights, optimiser state and loss; pays only where the device has
+            native bf16: a CUDA GPU, a CPU with AMX or AVX512-BF16); ``"auto"`` (bf16 where the device
+            has it and the network is wide enough to pay, ``models.precision.resolve_precision``).
+            Validation, metrics and saved models are fp32 whatever it is.
+        fused_update: Adam as one fused kernel per update instead of a loop over the parameters (the
+            same algorithm, deterministic with a seed; rounding differs in the last bits).
     """
 
     learning_rate: float = 5e-4
@@ -88,6 +96,8 @@ class TrainingConfig(JsonConfig):
     trajectory_horizon_s: float = 0.5
     seed: int = 0
     device: str = "auto"
+    precision: Precision = "fp32"
+    fused_update: bool = False
 
     def _validate(self) -> None:
         if self.multi_step_horizon < 1:

@@ -28,12 +28,15 @@ from mbrl_gym.models.data import Trajectories, WindowSampler, WindowSource
 from mbrl_gym.models.ensemble import DynamicsEnsemble
 from mbrl_gym.models.losses import gaussian_nll, multi_step_loss
 from mbrl_gym.models.metrics import log_likelihood, trajectory_mse
+from mbrl_gym.models.precision import autocast, resolve_precision
 
 __all__ = ["FitResult", "Trainer", "TrainingDivergedError", "WindowSampler", "evaluate_model", "train_model"]
 
 STATE_FILE = "training_state.pt"
 BEST_FILE = "model.pt"
 METRICS_FILE = "metrics.json"
+# Training fields added after states were first written, with the value those states ran with.
+_ADDED_FIELDS = {"precision": "fp32", "fused_update": False}
 LOGGED = ("train_loss", "one_step_mse", "trajectory_mse", "log_likelihood", "horizon")
 
 
@@ -139,8 +142,13 @@ class Trainer:
         self.model = DynamicsEnsemble(model_config, train.obs_dim, train.action_dim)
         self.model.fit_statistics(*train_k.transitions())
         self.model.to(self.device).train()
+        # Resolved once here and kept in the training state, so a resumed "auto" run keeps its arithmetic.
+        self.precision = resolve_precision(training.precision, self.device, model_config.hidden_sizes)
         self.optimizer = torch.optim.Adam(
-            self.model.parameters(), lr=training.learning_rate, weight_decay=training.weight_decay
+            self.model.parameters(),
+            lr=training.learning_rate,
+            weight_decay=training.weight_decay,
+            fused=True if training.fused_update else None,  # None: torch's default (a loop on CPU)
         )
         if sampler is None:
             sampler = WindowSampler(train_k, training.multi_step_horizon, self.device)
@@ -212,7 +220,8 @@ class Trainer:
     def _step(self, horizon: int) -> float:
         """One optimiser update on freshly drawn windows; its loss."""
         obs, act = self.sampler.sample(self.model.n_members, self.training.batch_size, horizon, self.generator)
-        loss = self._loss(obs, act, horizon)
+        with autocast(self.device, self.precision):
+            loss = self._loss(obs, act, horizon).float()  # the loss (and its gradient's start) stays fp32
         if not torch.isfinite(loss):
             kept = f"; the last good model is kept at {self.out_dir / BEST_FILE}" if self.out_dir else ""
             raise TrainingDivergedError(
@@ -251,6 +260,7 @@ class Trainer:
             "model": self.model.state_dict(),
             "optimizer": self.optimizer.state_dict(),
             "generator": self.generator.get_state(),
+            "precision": self.precision,
             "update": self.update,
             "best": self.best_metric,
             "best_update": self.best_update,
@@ -269,7 +279,10 @@ class Trainer:
         state = load_torch_file(state_path, self.device, "not a readable training state", start_over)
         if not isinstance(state, dict) or "configs" not in state:
             raise ValueError(f"{state_path} is not an mbrl_gym training state; {start_over}")
-        changed = config_differences(comparable(state["configs"], ()), comparable(self.configs, ()))
+        saved = comparable(state["configs"], ())
+        if isinstance(saved.get("training"), dict):
+            saved["training"] = {**_ADDED_FIELDS, **saved["training"]}
+        changed = config_differences(saved, comparable(self.configs, ()))
         if changed:
             raise ValueError(
                 f"{out} holds a training run with another configuration ({'; '.join(changed)}); use a new folder"
@@ -280,6 +293,7 @@ class Trainer:
         self.generator.set_state(
             generator_state.to(self.generator.device) if self.device.type == "cuda" else generator_state
         )
+        self.precision = state.get("precision", "fp32")  # states written before precision existed ran fp32
         self.update, self.best_metric = state["update"], state["best"]
         self.best_update, self.history = state["best_update"], state["history"]
         self.best_state = self._state_copy()
