@@ -197,6 +197,8 @@ def _cmd_train_model(args: argparse.Namespace) -> int:
             "horizon_schedule": args.schedule,
             "seed": args.seed,
             "device": args.device,
+            "precision": args.precision,
+            "fused_update": True if args.fused_update else None,
         }.items()
         if v is not None
     }
@@ -331,6 +333,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dt", type=float, help="model time step in s (a multiple of the data's)")
     p.add_argument("--seed", type=int)
     p.add_argument("--device", help="auto (default: CUDA where present), cpu, cuda or cuda:N")
+    p.add_argument(
+        "--precision",
+        choices=["fp32", "bf16", "auto"],
+        help="update arithmetic (default fp32); bf16 pays only on a GPU or a CPU with AMX/AVX512-BF16",
+    )
+    p.add_argument("--fused-update", action="store_true", help="Adam as one fused kernel per update")
     p.add_argument("--threads", type=int, help=THREADS_HELP)
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_train_model)
