@@ -112,7 +112,13 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
     # "is not None": a 0 must reach the config's check, not silently mean "the preset's".
     overrides = {
-        k: v for k, v in {"n_particles": args.n_particles, "n_iterations": args.n_iterations}.items() if v is not None
+        k: v
+        for k, v in {
+            "n_particles": args.n_particles,
+            "n_iterations": args.n_iterations,
+            "precision": args.precision,
+        }.items()
+        if v is not None
     }
     planner = planner_preset(args.task, **overrides)
     config = EvaluationConfig(
@@ -290,6 +296,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--time-limit-s", type=float, help="episode length in s (default: dm_control's)")
     p.add_argument("--n-particles", type=int, help="override the preset's particles")
     p.add_argument("--n-iterations", type=int, help="override the preset's CEM iterations")
+    p.add_argument("--precision", choices=["fp32", "bf16"], help="learned model's dtype in rollouts (default fp32)")
     p.add_argument("--threads", type=int, help=THREADS_HELP)
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_evaluate)

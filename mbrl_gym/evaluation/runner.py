@@ -102,7 +102,7 @@ def evaluate(
     planner = planner_preset(name) if planner is None else planner
     learned = config.model != TRUE_MODEL
     model_record = _model_record(config.model) if learned else None
-    dynamics = _learned_dynamics(config, name) if learned else None
+    dynamics = _learned_dynamics(config, planner, name) if learned else None
     env_kwargs = _env_kwargs(config, planner, dynamics)
     env = gym.make(env_id(domain, task), **env_kwargs)
     folder = None
@@ -132,12 +132,15 @@ def evaluate(
     return summary
 
 
-def _learned_dynamics(config: EvaluationConfig, task: str) -> LearnedDynamics:
-    """The learned model of ``config`` on its device (a clear error for a missing device or checkpoint)."""
+def _learned_dynamics(config: EvaluationConfig, planner: PlannerConfig, task: str) -> LearnedDynamics:
+    """The learned model of ``config`` on its device, in the planner's precision (a clear error for a
+    missing device or checkpoint)."""
     from mbrl_gym.planning.learned import LearnedDynamics
 
     device = resolve_device(config.device, "EvaluationConfig.device")
-    return LearnedDynamics.from_checkpoint(config.model, task=task, device=str(device), seed=config.seed)
+    return LearnedDynamics.from_checkpoint(
+        config.model, task=task, device=str(device), seed=config.seed, precision=planner.precision
+    )
 
 
 def _env_kwargs(config: EvaluationConfig, planner: PlannerConfig, dynamics: LearnedDynamics | None) -> dict[str, Any]:

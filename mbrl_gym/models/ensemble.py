@@ -18,6 +18,7 @@ from torch.nn import functional as F
 from mbrl_gym.models.config import ModelConfig
 
 _ACTIVATIONS = {"silu": nn.SiLU, "relu": nn.ReLU, "elu": nn.ELU}
+_Layer = tuple[torch.Tensor, torch.Tensor]  # a fused layer's (weight, bias)
 
 
 class EnsembleLinear(nn.Module):
@@ -168,6 +169,7 @@ class DynamicsEnsemble(nn.Module):
         actions: torch.Tensor,
         sample: bool = False,
         generator: torch.Generator | None = None,
+        compute_dtype: torch.dtype = torch.float32,
     ) -> torch.Tensor:
         """Open-loop predictions ``[E, B, T, obs_dim]`` from ``obs0`` ``[E, B, obs_dim]`` (or
         ``[B, obs_dim]``, shared by all members) under ``actions`` ``[E, B, T, A]`` (or ``[B, T, A]``).
@@ -175,10 +177,17 @@ class DynamicsEnsemble(nn.Module):
         Without gradients, predictions take a fused path (``_fused_rollout``) that gives the
         same means to float rounding in about half the time (sampled noise is drawn in another
         order, so sampled rollouts differ from stepping with the same generator, not in law).
+
+        Args:
+            compute_dtype: dtype of the network's matmuls and activations on the fused path
+                (``torch.bfloat16``: weight copies made once per rollout); the state, the
+                integrator and the returned predictions stay float32. Only without gradients.
         """
         obs = obs0.expand(self.n_members, *obs0.shape[-2:]) if obs0.dim() == 2 else obs0
         if not torch.is_grad_enabled():
-            return self._fused_rollout(obs, actions, sample and self.stochastic, generator)
+            return self._fused_rollout(obs, actions, sample and self.stochastic, generator, compute_dtype)
+        if compute_dtype != torch.float32:
+            raise ValueError(f"compute_dtype {compute_dtype} needs torch.no_grad(); with gradients use float32")
         if actions.dim() == 3:
             actions = actions.expand(self.n_members, *actions.shape)
         predictions = []
@@ -187,42 +196,62 @@ class DynamicsEnsemble(nn.Module):
             predictions.append(obs)
         return torch.stack(predictions, dim=2)
 
-    def _fused_rollout(
-        self, obs: torch.Tensor, actions: torch.Tensor, sample: bool = False, generator: torch.Generator | None = None
-    ) -> torch.Tensor:
-        """``rollout`` without gradients, rearranged for speed on CPU (same numbers to float
-        rounding):
+    def _fused_layers(self, chunks: int, sample: bool, compute_dtype: torch.dtype) -> list[_Layer]:
+        """The fused rollout's ``(weight, bias)`` per layer, each repeated for ``chunks`` chunks
+        per member (member e's weights serve chunks ``e * s ... e * s + s - 1``):
 
-        - the standardisers and ``dt`` are folded into the first and last layers, and
-          activations run in place;
-        - the network's input is kept transposed, ``[E, O + A, B]``: a matmul with a 5-column
-          output is several times slower than the same product with its operands swapped;
-        - ``bmm`` + ``add_`` instead of ``baddbmm``, which first copies its broadcast input;
-        - the batch is cut into ``s`` chunks so the ``E * s`` matmuls of a ``bmm`` share out
-          evenly over the threads (5 members on 2 threads leave one idle 1/6 of the time).
+        - the input standardiser is folded into the first layer, the target standardiser and
+          ``dt`` into the head, which is transposed (``[E, O, H]``, bias ``[E, O, 1]``);
+        - a stochastic head's second half (raw sigma) is appended unscaled, only when sampling;
+        - weights and hidden biases are cast to ``compute_dtype``; the head's bias stays float32,
+          as it is added to the float32 state.
         """
         hidden_layers = cast(list[EnsembleLinear], list(self.hidden))  # a ModuleList iterates as plain Modules
         n_obs, first = self.obs_dim, hidden_layers[0]
-        n_members, n_seq, n_steps = obs.shape[0], obs.shape[1], actions.shape[-2]
-        chunks = balanced_chunks(n_members, n_seq, obs.device)
         in_scale = 1 / torch.cat([self.obs_norm.std, self.action_norm.std])
         in_shift = torch.cat([self.obs_norm.mean, self.action_norm.mean]) * in_scale
         w_in = first.weight * in_scale[:, None]  # [E, O + A, H]
         b_in = first.bias - (in_shift @ first.weight)[:, None]  # [E, 1, H]
-        # next = obs + dt * (mean * std_f + mean_f) [+ dt * std_f * sigma * noise], transposed. A
-        # stochastic head's second half (raw sigma) is appended unscaled; only sampling reads it.
+        # next = obs + dt * (mean * std_f + mean_f) [+ dt * std_f * sigma * noise], transposed.
         head_rows = 2 * n_obs if sample else n_obs
         head_w = self.head.weight[..., :head_rows].clone()
         head_b = self.head.bias[..., :head_rows].clone()
         head_w[..., :n_obs] *= self.dt * self.target_norm.std
         head_b[..., :n_obs] = (head_b[..., :n_obs] * self.target_norm.std + self.target_norm.mean) * self.dt
         head_w, head_b = head_w.transpose(1, 2), head_b.transpose(1, 2)
-        noise_scale = (self.dt * self.target_norm.std)[:, None]  # [O, 1]
         layers = [(w_in, b_in), *((layer.weight, layer.bias) for layer in hidden_layers[1:]), (head_w, head_b)]
-        # Member e's weights serve its chunks e * s ... e * s + s - 1.
         layers = [(w.repeat_interleave(chunks, 0), b.repeat_interleave(chunks, 0)) for w, b in layers]
-        (w_in, b_in), hidden, (head_w, head_b) = layers[0], layers[1:-1], layers[-1]
-        activation = self._activation_inplace
+        if compute_dtype == torch.float32:
+            return layers
+        *body, (head_w, head_b) = layers
+        return [(w.to(compute_dtype), b.to(compute_dtype)) for w, b in body] + [(head_w.to(compute_dtype), head_b)]
+
+    def _fused_rollout(
+        self,
+        obs: torch.Tensor,
+        actions: torch.Tensor,
+        sample: bool = False,
+        generator: torch.Generator | None = None,
+        compute_dtype: torch.dtype = torch.float32,
+    ) -> torch.Tensor:
+        """``rollout`` without gradients, rearranged for speed on CPU (same numbers to float
+        rounding):
+
+        - the standardisers and ``dt`` are folded into the first and last layers
+          (``_fused_layers``), and activations run in place;
+        - the network's input is kept transposed, ``[E, O + A, B]``: a matmul with a 5-column
+          output is several times slower than the same product with its operands swapped;
+        - ``bmm`` + ``add_`` instead of ``baddbmm``, which first copies its broadcast input;
+        - the batch is cut into ``s`` chunks so the ``E * s`` matmuls of a ``bmm`` share out
+          evenly over the threads (5 members on 2 threads leave one idle 1/6 of the time);
+        - in a ``compute_dtype`` other than float32, the network runs in it and its output is
+          added to the float32 state (the integrator and every prediction stay float32).
+        """
+        n_obs, n_members, n_seq, n_steps = self.obs_dim, obs.shape[0], obs.shape[1], actions.shape[-2]
+        chunks = balanced_chunks(n_members, n_seq, obs.device)
+        (w_in, b_in), *hidden, (head_w, head_b) = self._fused_layers(chunks, sample, compute_dtype)
+        noise_scale = (self.dt * self.target_norm.std)[:, None]  # [O, 1]
+        activation, low_precision = self._activation_inplace, compute_dtype != torch.float32
         per_chunk = n_seq // chunks
         # [(E,) B, T, A] -> [T, E * s, A, B / s]
         actions = actions.expand(n_members, *actions.shape[-3:]) if actions.dim() == 3 else actions
@@ -232,16 +261,19 @@ class DynamicsEnsemble(nn.Module):
         out = obs.new_empty(n_steps, n_members * chunks, n_obs, per_chunk)
         for t in range(n_steps):
             inputs[:, n_obs:] = actions_t[t]
-            h = activation(torch.bmm(inputs.transpose(1, 2), w_in).add_(b_in))
+            h = activation(torch.bmm(inputs.transpose(1, 2).to(compute_dtype), w_in).add_(b_in))
             for weight, bias in hidden:
                 h = activation(torch.bmm(h, weight).add_(bias))
             if sample:
-                head = torch.bmm(head_w, h.transpose(1, 2)).add_(head_b)
+                head = torch.bmm(head_w, h.transpose(1, 2)).float().add_(head_b)
                 sigma = bounded_std(head[:, n_obs:], self.config.sigma_min, self.config.sigma_max)
                 noise = torch.randn(sigma.shape, generator=generator, device=sigma.device, dtype=sigma.dtype)
                 x_t = torch.add(head[:, :n_obs], inputs[:, :n_obs], out=out[t]).add_(
                     sigma.mul_(noise).mul_(noise_scale)
                 )
+            elif low_precision:
+                delta = torch.bmm(head_w, h.transpose(1, 2))
+                x_t = torch.add(delta, inputs[:, :n_obs], out=out[t]).add_(head_b)
             else:
                 x_t = torch.bmm(head_w, h.transpose(1, 2), out=out[t]).add_(inputs[:, :n_obs]).add_(head_b)
             inputs[:, :n_obs] = x_t

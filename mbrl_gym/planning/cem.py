@@ -53,6 +53,14 @@ class CEMPlanner:
         terminal_value: TerminalValue | None = None,
         seed: int | None = 0,
     ):
+        # The config records how a plan was made, so it must say what the dynamics really run in.
+        dynamics_precision = getattr(dynamics, "precision", "fp32")
+        if config.precision != dynamics_precision:
+            raise ValueError(
+                f"PlannerConfig.precision is {config.precision!r} but {type(dynamics).__name__} rolls out in "
+                f"{dynamics_precision!r}; give both the same (LearnedDynamics(..., precision=...)), the simulator "
+                "runs in 'fp32' only"
+            )
         self.dynamics = dynamics
         self.config = config
         self.terminal_value = terminal_value

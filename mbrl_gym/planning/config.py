@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from typing import Any, Literal
 
 from mbrl_gym.common.config import JsonConfig
 from mbrl_gym.envs.task_spec import parse_task_name
@@ -10,6 +11,8 @@ from mbrl_gym.envs.task_spec import parse_task_name
 # The model that plans with the simulator itself, wherever a model is named by a string (``EvaluationConfig.model``,
 # ``Variant.model``, ``--model``): every other value names a learned model (a path or a kind).
 TRUE_MODEL = "true"
+
+Precision = Literal["fp32", "bf16"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -30,6 +33,10 @@ class PlannerConfig(JsonConfig):
             runs its environments at this control step. None: every control step.
         dynamics_dt: seconds per step of a true-model rollout (learned models step at their own
             dt). None: the environment's control step.
+        precision: dtype of a learned model's network in the rollout: ``"fp32"`` (the default) or
+            ``"bf16"`` (bfloat16 weight copies and activations; the state, the integrator, rewards
+            and the CEM statistics stay float32). Pays only where the CPU has bf16 matmul units
+            (AMX, AVX512-BF16) or on a GPU; the simulator accepts ``"fp32"`` only.
     """
 
     horizon_s: float = 1.0
@@ -43,6 +50,7 @@ class PlannerConfig(JsonConfig):
     keep_mean: bool = True
     replan_interval_s: float | None = None
     dynamics_dt: float | None = None
+    precision: Precision = "fp32"
 
     def _validate(self) -> None:
         self._require_positive_seconds("horizon_s", "point_dt", "replan_interval_s", "dynamics_dt")
@@ -54,6 +62,15 @@ class PlannerConfig(JsonConfig):
             raise ValueError(f"PlannerConfig.elite_fraction must be in (0, 1], got {self.elite_fraction}")
         if self.noise_std < 0:
             raise ValueError(f"PlannerConfig.noise_std must be >= 0, got {self.noise_std}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """The fields as a dict; ``precision`` only where it is not ``"fp32"``, so the records and
+        hashes of configs from before the field existed (evaluation folders, experiment caches) still
+        match."""
+        fields = super().to_dict()
+        if fields["precision"] == "fp32":
+            del fields["precision"]
+        return fields
 
     @property
     def n_elites(self) -> int:

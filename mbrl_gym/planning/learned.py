@@ -12,7 +12,10 @@ from mbrl_gym.envs.rewards import TaskReward
 from mbrl_gym.envs.task_spec import get_task_spec
 from mbrl_gym.models.checkpoint import load_model
 from mbrl_gym.models.ensemble import DynamicsEnsemble
+from mbrl_gym.planning.config import Precision
 from mbrl_gym.planning.dynamics import Dynamics, Rollout
+
+_DTYPES: dict[str, torch.dtype] = {"fp32": torch.float32, "bf16": torch.bfloat16}
 
 
 class LearnedDynamics(Dynamics):
@@ -33,6 +36,9 @@ class LearnedDynamics(Dynamics):
         sample: draw the stochastic model's noise (default True; ignored for deterministic models).
         seed: seeds that noise.
         task: the task's name, for records (``from_checkpoint`` sets it).
+        precision: dtype of the network in rollouts, ``"fp32"`` or ``"bf16"`` (weights cast once
+            per rollout; predictions, rewards and everything the planner computes stay float32).
+            A planner's ``PlannerConfig.precision`` must match it.
     """
 
     def __init__(
@@ -46,7 +52,10 @@ class LearnedDynamics(Dynamics):
         sample: bool = True,
         seed: int = 0,
         task: str | None = None,
+        precision: Precision = "fp32",
     ):
+        if precision not in _DTYPES:
+            raise ValueError(f"precision must be one of {sorted(_DTYPES)}, got {precision!r}")
         if reward is None:
             raise ValueError("reward is None: the task has no batched reward, so it cannot be planned with")
         if reward.obs_dim != model.obs_dim or reward.action_dim != model.action_dim:
@@ -65,6 +74,7 @@ class LearnedDynamics(Dynamics):
         self.sample = sample and model.stochastic
         self.generator = torch.Generator(device=self.device).manual_seed(seed)
         self.task = task
+        self.precision = precision
 
     @classmethod
     def from_checkpoint(
@@ -118,7 +128,9 @@ class LearnedDynamics(Dynamics):
             actions = actions.to(self.device, torch.float32)
             n_seq = actions.shape[0]
             obs0 = start.to(self.device, torch.float32).expand(n_seq, self.obs_dim)
-            predictions = self.model.rollout(obs0, actions, sample=self.sample, generator=self.generator)
+            predictions = self.model.rollout(
+                obs0, actions, sample=self.sample, generator=self.generator, compute_dtype=_DTYPES[self.precision]
+            )
             finite = torch.isfinite(predictions)
             valid = finite.all(dim=3).all(dim=2).all(dim=0)
             if not bool(valid.all()):

@@ -401,6 +401,9 @@ def learned_model_policy(
             none (tasks without a Table 1 preset) the control step of the model's data.
         seed: seeds the planner's sampling and the stochastic model's noise.
         device: torch device of the model (default CPU).
+
+    A model loaded from a path rolls out in ``config.precision``; a ``LearnedDynamics`` given
+    must already be in it (``ValueError`` otherwise).
     """
     from mbrl_gym.planning.config import planner_preset
     from mbrl_gym.planning.learned import LearnedDynamics
@@ -414,6 +417,8 @@ def learned_model_policy(
         if preset_task is None:
             raise ValueError("give the planner config or the task whose Table 1 preset to use")
         config = planner_preset(preset_task)
+    if not isinstance(model, LearnedDynamics):
+        dynamics.precision = config.precision  # a model loaded here runs in the planner's precision
     if control_dt is None:  # only None: a 0 passed in must be refused, not replaced by the default
         data_dt = dynamics.dt / dynamics.action_substeps
         control_dt = data_dt if config.replan_interval_s is None else config.replan_interval_s

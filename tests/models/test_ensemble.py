@@ -160,3 +160,26 @@ def test_fused_sampled_rollout_draws_the_models_gaussian():
     z = (sampled - obs0 - model.dt * model.target_norm.denormalize(mean)) / (scale * std)
     assert z.mean().abs() < 0.05 and (z.std() - 1).abs() < 0.05  # standard normal per member and dimension
     assert not torch.allclose(sampled[:, 0], sampled[:, 1])
+
+
+@pytest.mark.parametrize("kind, sample", [("deterministic", False), ("stochastic", False), ("stochastic", True)])
+def test_bf16_rollout_keeps_a_float32_state_close_to_fp32(kind, sample):
+    torch.manual_seed(0)
+    model = DynamicsEnsemble(ModelConfig(kind=kind, hidden_sizes=(32, 32), n_members=5, sigma_min=0.05), 4, 2)
+    obs = torch.randn(300, 4) * 3 + 1
+    model.fit_statistics(obs, torch.randn(300, 2) * 0.5, obs + 0.02 * torch.randn(300, 4))
+    obs0, actions = torch.randn(64, 4), torch.randn(64, 8, 2)
+    with torch.inference_mode():
+        fp32 = model.rollout(obs0, actions, sample, torch.Generator().manual_seed(1))
+        bf16 = model.rollout(obs0, actions, sample, torch.Generator().manual_seed(1), compute_dtype=torch.bfloat16)
+    assert bf16.dtype == torch.float32 and bf16.shape == fp32.shape
+    # bf16 keeps 8 bits of mantissa: each step's change is off by about 1%, the float32 state by no more.
+    step = (fp32 - torch.cat([obs0[None, :, None].expand(5, 64, 1, 4), fp32[:, :, :-1]], dim=2)).abs().mean()
+    assert (bf16 - fp32).abs().mean() < 0.1 * step
+    assert not torch.equal(bf16, fp32)
+
+
+def test_low_precision_rollout_needs_no_grad():
+    model, _ = make()
+    with pytest.raises(ValueError, match="needs torch.no_grad"):
+        model.rollout(torch.zeros(2, 2), torch.zeros(2, 3, 1), compute_dtype=torch.bfloat16)

@@ -82,3 +82,39 @@ def test_plan_grid_averages_the_plan_over_action_substeps():
         planner_preset("cartpole-swingup", n_particles=8),
     )
     assert planner.grid.action_substeps == 4
+
+
+def test_bf16_precision_rolls_out_float32_predictions_near_fp32():
+    spec = get_task_spec("cartpole-swingup")
+    torch.manual_seed(0)
+    model = cartpole_model()
+    fp32, bf16 = (
+        LearnedDynamics(model, spec.reward, spec.action_low, spec.action_high, precision=p) for p in ("fp32", "bf16")
+    )
+    start = fp32.start_state(np.array([0.0, -1.0, 0.0, 0.0, 0.0], np.float32))
+    actions = torch.rand(16, 10, 1) * 2 - 1
+    a, b = fp32.rollout(start, actions), bf16.rollout(start, actions)
+    assert b.observations.dtype == torch.float32 and b.rewards.dtype == torch.float32
+    torch.testing.assert_close(b.observations, a.observations, rtol=0.02, atol=0.02)
+    torch.testing.assert_close(b.rewards, a.rewards, rtol=0.05, atol=0.02)
+    with pytest.raises(ValueError, match="precision must be one of"):
+        LearnedDynamics(model, spec.reward, spec.action_low, spec.action_high, precision="fp16")
+
+
+def test_the_planner_precision_must_match_the_dynamics():
+    spec = get_task_spec("cartpole-swingup")
+    dynamics = LearnedDynamics(cartpole_model(), spec.reward, spec.action_low, spec.action_high, precision="bf16")
+    with pytest.raises(ValueError, match="PlannerConfig.precision is 'fp32' but LearnedDynamics rolls out in 'bf16'"):
+        CEMPlanner(dynamics, planner_preset("cartpole-swingup"))
+    result = CEMPlanner(dynamics, planner_preset("cartpole-swingup", n_particles=8, precision="bf16")).plan(
+        dynamics.start_state(np.zeros(5, np.float32))
+    )
+    assert result.n_valid == 8 and np.isfinite(result.predicted_return)
+
+
+def test_learned_model_policy_loads_a_model_in_the_planners_precision(tmp_path):
+    from mbrl_gym.planning import learned_model_policy
+
+    save_model(cartpole_model(), tmp_path / "model.pt", {"task": "cartpole-swingup"})
+    policy = learned_model_policy(tmp_path, planner_preset("cartpole-swingup", n_particles=8, precision="bf16"))
+    assert policy.dynamics[0].precision == "bf16"
