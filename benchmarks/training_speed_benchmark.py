@@ -33,13 +33,14 @@ from mbrl_gym.models.data import Trajectories
 from mbrl_gym.models.trainer import Trainer
 
 # A tiny finger-spin collection: the SAC agent never learns (learning_starts above the timesteps), so both
-# snapshots roll out its random initial policy; 8 episodes of 2 s, split 80/20 by episode.
+# snapshots roll out its random initial policy; 8 episodes of 2 s at Table 1's 0.01 s step, split 80/20 by episode.
 FINGER_COLLECTION = {
     "task": "finger-spin",
     "algo": "sac",
     "total_timesteps": 100,
     "n_snapshots": 2,
     "episodes_per_snapshot": 4,
+    "control_dt": 0.01,
     "time_limit_s": 2.0,
     "hyperparams": {"learning_starts": 1000, "policy_kwargs": {"net_arch": [16, 16]}},
 }
