@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 # Names load on first use, so ``load_episodes`` and the windows stay light: the collection's names
 # pull in Stable-Baselines3 and torch, which a model or a loader alone does not need.
 _EXPORTS = {
+    "ActionRepeat": "mbrl_gym.data.wrappers",
     "CollectConfig": "mbrl_gym.data.config",
     "CollectResult": "mbrl_gym.data.collection",
     "CollectionPlan": "mbrl_gym.data.collection_plan",
@@ -69,7 +70,7 @@ if TYPE_CHECKING:
     from mbrl_gym.data.schedule import snapshot_schedule
     from mbrl_gym.data.summary import percentiles, snapshot_summary
     from mbrl_gym.data.windows import Transitions, Windows, WindowSet
-    from mbrl_gym.data.wrappers import EpisodeSeeds, RecordSimState, derive_seed
+    from mbrl_gym.data.wrappers import ActionRepeat, EpisodeSeeds, RecordSimState, derive_seed
 
 
 def __getattr__(name: str) -> Any:
@@ -86,6 +87,7 @@ def __dir__() -> list[str]:
 
 
 __all__ = [
+    "ActionRepeat",
     "CollectConfig",
     "CollectResult",
     "CollectionPlan",
