@@ -65,3 +65,12 @@ def test_ensemble_rewards_are_averaged_over_members():
     planner = CEMPlanner(PointDynamics(n_members=3), config(n_iterations=1), seed=0)
     result = planner.plan(torch.zeros(1))
     assert result.predicted_rewards.shape == (planner.grid.n_steps,)
+
+
+def test_precision_is_recorded_only_where_it_is_not_fp32():
+    # Records and experiment hashes of configs from before the field existed stay the same.
+    assert "precision" not in PlannerConfig().to_dict()
+    bf16 = PlannerConfig(precision="bf16")
+    assert bf16.to_dict()["precision"] == "bf16"
+    assert PlannerConfig.from_dict(bf16.to_dict()) == bf16
+    assert PlannerConfig.from_dict(PlannerConfig().to_dict()).precision == "fp32"
