@@ -37,7 +37,7 @@ from mbrl_gym.models.trainer import Trainer
 FINGER_COLLECTION = {
     "task": "finger-spin",
     "algo": "sac",
-    "total_timesteps": 100,
+    "total_timesteps": 400,
     "n_snapshots": 2,
     "episodes_per_snapshot": 4,
     "control_dt": 0.01,
