@@ -83,3 +83,25 @@ def test_the_fused_update_is_deterministic_and_the_same_algorithm(data):
     for name, value in fused[0].model.state_dict().items():
         assert torch.equal(value, fused[1].model.state_dict()[name]), name
         torch.testing.assert_close(value, plain.model.state_dict()[name], rtol=1e-3, atol=1e-4)
+
+
+def test_train_model_cli_passes_precision_and_the_fused_update(tmp_path, monkeypatch):
+    from mbrl_gym import cli
+    from mbrl_gym.models import fit
+
+    seen = {}
+
+    def fake_train(dataset, **kw):
+        seen.update(kw["training_overrides"])
+        raise SystemExit(0)
+
+    monkeypatch.setattr(fit, "train_from_dataset", fake_train)
+    with pytest.raises(SystemExit):
+        cli.main(
+            ["train-model", "--dataset", "x", "--out", str(tmp_path / "m"), "--precision", "bf16", "--fused-update"]
+        )
+    assert seen["precision"] == "bf16" and seen["fused_update"] is True
+    seen.clear()
+    with pytest.raises(SystemExit):
+        cli.main(["train-model", "--dataset", "x", "--out", str(tmp_path / "n")])
+    assert "precision" not in seen and "fused_update" not in seen  # the config's defaults
