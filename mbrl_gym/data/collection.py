@@ -349,8 +349,7 @@ class Collector:
 def _compared(record: dict[str, Any]) -> dict[str, Any]:
     """The part of a recorded config a rerun must match; folders from before ``action_repeat`` had none (= 1)."""
     plain = comparable(record)
-    if plain.get("action_repeat") == 1:
-        del plain["action_repeat"]
+    plain.setdefault("action_repeat", 1)
     return plain
 
 

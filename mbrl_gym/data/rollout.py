@@ -58,10 +58,10 @@ def record_episode(
     low, high = _action_bounds(env)
     started = time.perf_counter()
     obs, _ = env.reset(seed=seed)
-    observations, actions, rewards, terms, truncs, states = [obs], [], [], [], [], []
+    actions: list[np.ndarray] = []
+    observations, rewards, terms, truncs = [obs], [], [], []
+    states = [get_state()] if get_state is not None else []
     step_infos: dict[str, list[float]] = {}
-    if get_state is not None:
-        states.append(get_state())
     episode_start = np.ones(1, dtype=bool)
     info: dict[str, Any] = {}
     done = False

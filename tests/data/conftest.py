@@ -29,3 +29,14 @@ def tiny_collection(tmp_path_factory):
     out = tmp_path_factory.mktemp("collection") / "run"
     config = tiny_config()
     return config, collect(config, out, progress=False, log=None)
+
+
+REPEAT = 3  # does not divide the 10-step episodes: each episode's last decision holds for one step
+
+
+@pytest.fixture(scope="session")
+def repeated_collection(tmp_path_factory):
+    """(config, CollectResult) of the tiny collection with the agent holding each action for 3 control steps."""
+    out = tmp_path_factory.mktemp("repeated") / "run"
+    config = tiny_config(action_repeat=REPEAT, hyperparams={**TINY["hyperparams"], "learning_starts": 12})
+    return config, collect(config, out, progress=False, log=None)

@@ -380,19 +380,20 @@ def test_the_cli_resumes_a_finished_collection_and_prints_its_summary(tiny_colle
 
 
 @pytest.mark.slow
-def test_a_collect_process_killed_with_sigkill_resumes_to_the_same_dataset(tiny_collection, tmp_path):
+@pytest.mark.parametrize("collection", ["tiny_collection", "repeated_collection"])
+def test_a_collect_process_killed_with_sigkill_resumes_to_the_same_dataset(collection, tmp_path, request):
     import os
     import signal
     import subprocess
     import sys
     import time
 
-    config, reference = tiny_collection
+    config, reference = request.getfixturevalue(collection)
     out = tmp_path / "killed"
     args = [sys.executable, "-m", "mbrl_gym.cli", "collect", "--task", config.task, "--out", str(out), "--no-progress"]
     args += ["--timesteps", "200", "--snapshots", "3", "--episodes-per-snapshot", "3", "--seed", "3"]
     args += ["--control-dt", "0.05", "--time-limit-s", "0.5", "--log-transitions"]
-    args += ["--hyperparams", json.dumps(TINY["hyperparams"])]
+    args += ["--hyperparams", json.dumps(config.hyperparams), "--action-repeat", str(config.action_repeat)]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     process = subprocess.Popen(args, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     # Generous: a loaded machine (parallel tests, background jobs) starts Python and torch slowly.
