@@ -65,6 +65,7 @@ def time_updates(run: Trainer, horizon: int, n: int) -> float:
     start = time.perf_counter()
     for _ in range(n):
         run._step(horizon)
+        run.update += 1  # _step leaves the count to fit(); the MSE line reports it
     return (time.perf_counter() - start) / n
 
 
