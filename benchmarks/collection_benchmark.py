@@ -4,9 +4,9 @@ Per round and per repeat k (the order of k alternates between rounds, so drift h
 agent on cartpole-swingup at 0.01 s, in collection's training envs (``training_envs``: ``ActionRepeat`` for
 k > 1), SB3's defaults (one gradient update per decision), first makes its ``learning_starts`` = 100 decisions
 (untimed), then ``--decisions`` more are timed; then one snapshot rollout episode (``record_episode``, 1000
-control steps) is recorded with that agent (k should divide the 1000-step episodes). Reported: medians over the rounds of simulated control steps per
-second of training (decisions x k / s) and of rollouts for each k, and the median over rounds of the ratio to
-the first k in the same round.
+control steps) is recorded with that agent (k should divide the 1000-step episodes). Reported: medians over the
+rounds of simulated control steps per second of training (decisions x k / s) and of rollouts for each k, and the
+median over rounds of the ratio to the first k in the same round.
 
 Run:  OMP_NUM_THREADS=1 .venv/bin/python benchmarks/collection_benchmark.py [--repeats 1 8] [--rounds 3]
           [--decisions 500] [--json out.json]
