@@ -23,7 +23,8 @@ class PlanResult:
     Attributes:
         points: the chosen plan's control points ``[K, A]``.
         predicted_rewards: its predicted reward per dynamics step ``[T]``, averaged over members.
-        predicted_return: their sum, plus the terminal value if one is used.
+        predicted_return: the score the plan was chosen by: their sum, plus the terminal value if one
+            is used, less the uncertainty penalty if one is set (``PlannerConfig.uncertainty_penalty``).
         n_valid: sequences that did not diverge, out of ``n_evaluated``.
     """
 
@@ -118,10 +119,16 @@ class CEMPlanner:
         actions = self.grid.actions(points)
         with torch.inference_mode():
             rollout = self.dynamics.rollout(start, actions)
-        rewards = rollout.rewards.to(torch.float32).mean(0)
-        returns = rewards.sum(-1)
+        member_rewards = rollout.rewards.to(torch.float32)  # [E, N, T]
+        member_returns = member_rewards.sum(-1)
         if self.terminal_value is not None:
-            returns = returns + self.terminal_value(rollout.observations[:, :, -1]).to(torch.float32).mean(0)
+            member_returns = member_returns + self.terminal_value(rollout.observations[:, :, -1]).to(torch.float32)
+        returns = member_returns.mean(0)
+        if self.config.uncertainty_penalty != 0 and len(member_returns) > 1:
+            # On the return, not per step: the members' per-step differences are correlated along a
+            # rollout, so summing per-step spreads would overstate the uncertainty of the whole plan.
+            returns = returns - self.config.uncertainty_penalty * member_returns.std(0, correction=0)
+        rewards = member_rewards.mean(0)
         valid = rollout.valid & torch.isfinite(returns)
         returns = torch.where(valid, returns, torch.full_like(returns, -float("inf")))
         return returns, rewards, valid

@@ -14,6 +14,9 @@ TRUE_MODEL = "true"
 
 Precision = Literal["fp32", "bf16"]
 
+# PlannerConfig fields added after configs were first recorded, with the value those records planned with.
+_ADDED_FIELDS: dict[str, Any] = {"precision": "fp32", "uncertainty_penalty": 0.0}
+
 
 @dataclasses.dataclass(frozen=True)
 class PlannerConfig(JsonConfig):
@@ -37,6 +40,11 @@ class PlannerConfig(JsonConfig):
             ``"bf16"`` (bfloat16 weight copies and activations; the state, the integrator, rewards
             and the CEM statistics stay float32). Pays only where the CPU has bf16 matmul units
             (AMX, AVX512-BF16) or on a GPU; the simulator accepts ``"fp32"`` only.
+        uncertainty_penalty: lambda of the ensemble-disagreement term: a sequence scores the mean of
+            its members' returns minus lambda times their standard deviation (over members, on the
+            whole return). > 0 is pessimistic (prefers plans the members agree on), < 0 optimistic
+            (seeks where they disagree, to explore); 0 (the paper) scores the mean alone. One member
+            (the simulator) has no spread, so it changes nothing there.
     """
 
     horizon_s: float = 1.0
@@ -51,6 +59,7 @@ class PlannerConfig(JsonConfig):
     replan_interval_s: float | None = None
     dynamics_dt: float | None = None
     precision: Precision = "fp32"
+    uncertainty_penalty: float = 0.0
 
     def _validate(self) -> None:
         self._require_positive_seconds("horizon_s", "point_dt", "replan_interval_s", "dynamics_dt")
@@ -64,12 +73,13 @@ class PlannerConfig(JsonConfig):
             raise ValueError(f"PlannerConfig.noise_std must be >= 0, got {self.noise_std}")
 
     def to_dict(self) -> dict[str, Any]:
-        """The fields as a dict; ``precision`` only where it is not ``"fp32"``, so the records and
-        hashes of configs from before the field existed (evaluation folders, experiment caches) still
-        match."""
+        """The fields as a dict; fields added later (``precision``, ``uncertainty_penalty``) only where
+        they differ from their defaults, so the records and hashes of configs from before they existed
+        (evaluation folders, experiment caches) still match."""
         fields = super().to_dict()
-        if fields["precision"] == "fp32":
-            del fields["precision"]
+        for name, default in _ADDED_FIELDS.items():
+            if fields[name] == default:
+                del fields[name]
         return fields
 
     @property

@@ -2,7 +2,7 @@ import torch
 
 from mbrl_gym.planning import CEMPlanner, PlannerConfig
 
-from .toy import PointDynamics, optimal_return
+from .toy import PointDynamics, SplitOpinionDynamics, optimal_return
 
 
 def config(**kw):
@@ -74,3 +74,35 @@ def test_precision_is_recorded_only_where_it_is_not_fp32():
     assert bf16.to_dict()["precision"] == "bf16"
     assert PlannerConfig.from_dict(bf16.to_dict()) == bf16
     assert PlannerConfig.from_dict(PlannerConfig().to_dict()).precision == "fp32"
+
+
+def first_moves(dynamics, **kw):
+    """The mean planned action over the first half of the horizon, over three seeds."""
+    moves = []
+    for seed in range(3):
+        planner = CEMPlanner(dynamics, config(n_iterations=4, noise_beta=2.0, **kw), seed=seed)
+        actions = planner.grid.actions(planner.plan(torch.zeros(1)).points)
+        moves.append(float(actions[: len(actions) // 2].mean()))
+    return sum(moves) / len(moves)
+
+
+def test_uncertainty_penalty_trades_the_mean_return_against_member_disagreement():
+    # Right pays (1 + 3) / 2 = 2x on average with a spread of 1x; left is certain but loses.
+    # lambda = 0: full speed right. lambda = 3: right scores (2 - 3) x < 0, so the plan stays put.
+    assert first_moves(SplitOpinionDynamics()) > 0.9
+    assert abs(first_moves(SplitOpinionDynamics(), uncertainty_penalty=3.0)) < 0.2
+    # Optimism keeps (and rewards) the uncertain direction.
+    assert first_moves(SplitOpinionDynamics(), uncertainty_penalty=-1.0) > 0.8
+
+
+def test_uncertainty_penalty_changes_nothing_with_one_member():
+    plain = CEMPlanner(PointDynamics(), config(), seed=0).plan(torch.zeros(1))
+    penalised = CEMPlanner(PointDynamics(), config(uncertainty_penalty=5.0), seed=0).plan(torch.zeros(1))
+    torch.testing.assert_close(plain.points, penalised.points)
+    assert plain.predicted_return == penalised.predicted_return
+
+
+def test_uncertainty_penalty_is_recorded_only_where_it_is_set():
+    assert "uncertainty_penalty" not in PlannerConfig().to_dict()
+    pessimistic = PlannerConfig(uncertainty_penalty=0.5)
+    assert PlannerConfig.from_dict(pessimistic.to_dict()) == pessimistic

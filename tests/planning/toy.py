@@ -37,3 +37,19 @@ class PointDynamics(Dynamics):
 def optimal_return(dt=0.05, steps=20):
     """u = 1 throughout: x_t = dt * t, so the return is dt * (1 + ... + steps)."""
     return dt * steps * (steps + 1) / 2
+
+
+class SplitOpinionDynamics(PointDynamics):
+    """Two members that agree on moving left and disagree on moving right: member 1 moves three
+    times as far to the right as member 0 does, so right is good on average but uncertain."""
+
+    def __init__(self, dt=0.05):
+        super().__init__(dt, n_members=2)
+
+    def rollout(self, start, actions):
+        u = actions[..., 0]
+        right = torch.stack([u, torch.where(u > 0, 3 * u, u)])  # [E, B, T]
+        x = start[0] + self.dt * torch.cumsum(right, dim=2)
+        obs = x[..., None]
+        rewards = self.reward(obs, actions[None].expand(self.n_members, -1, -1, -1))
+        return Rollout(obs, rewards, torch.ones(u.shape[0], dtype=bool))
