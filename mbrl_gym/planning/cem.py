@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -16,6 +17,36 @@ from mbrl_gym.planning.plans import PlanGrid
 TerminalValue = Callable[[torch.Tensor], torch.Tensor]
 
 
+def check_terminal_value(
+    config: PlannerConfig, dynamics_dt: float, discount: float, value_dt: float, what: str = "the terminal value"
+) -> None:
+    """Check that a terminal value sums the rewards the planner sums, the same way.
+
+    A value trained with gamma per step of ``value_dt`` seconds only continues a plan's return
+    ``sum_t gamma^t r_t`` if the plan discounts by the same gamma per step of the same length.
+
+    Args:
+        config: the planner's settings (its ``discount``).
+        dynamics_dt: seconds per step of the dynamics the planner rolls out.
+        discount: the value's gamma per step.
+        value_dt: seconds per step of the rewards the value sums.
+        what: the value's name in the error.
+
+    Raises:
+        ValueError: the discounts or the steps differ, naming both.
+    """
+    if not math.isclose(dynamics_dt, value_dt, rel_tol=1e-9, abs_tol=1e-12):
+        raise ValueError(
+            f"{what} sums rewards {value_dt} s apart but the planner's dynamics step is {dynamics_dt} s; fit the "
+            "value on transitions at the dynamics' step (Trajectories.subsample) or plan with a model of its step"
+        )
+    if not math.isclose(config.discount, discount, rel_tol=1e-9, abs_tol=1e-12):
+        raise ValueError(
+            f"{what} was trained with discount {discount} per step but PlannerConfig.discount is "
+            f"{config.discount}; plan with config.replace(discount={discount})"
+        )
+
+
 @dataclass
 class PlanResult:
     """One replan's outcome.
@@ -23,8 +54,9 @@ class PlanResult:
     Attributes:
         points: the chosen plan's control points ``[K, A]``.
         predicted_rewards: its predicted reward per dynamics step ``[T]``, averaged over members.
-        predicted_return: the score the plan was chosen by: their sum, plus the terminal value if one
-            is used, less the uncertainty penalty if one is set (``PlannerConfig.uncertainty_penalty``).
+        predicted_return: the score the plan was chosen by: their sum (discounted by
+            ``PlannerConfig.discount``), plus the terminal value if one is used, less the uncertainty
+            penalty if one is set (``PlannerConfig.uncertainty_penalty``).
         n_valid: sequences that did not diverge, out of ``n_evaluated``.
     """
 
@@ -42,8 +74,11 @@ class CEMPlanner:
     Args:
         dynamics: what the plans are rolled out through.
         config: the planner settings (horizon, control points, particles, noise, ...).
-        terminal_value: optional value of the last predicted observation ``[..., obs_dim] -> [...]``,
-            added to each sequence's return (default none, as in the paper).
+        terminal_value: optional value of the last predicted observation ``[E, N, obs_dim] -> [E, N]``,
+            added to each member's return discounted by ``gamma^T`` (default none, as in the paper). One
+            that says its ``discount`` and ``dt`` (directly, or as a bound method of an object that has
+            them, such as ``ValueEnsemble.terminal_value``) is checked against the config's discount and
+            the dynamics' step (``check_terminal_value``).
         seed: seed of the planner's own random generator.
     """
 
@@ -64,8 +99,21 @@ class CEMPlanner:
             )
         self.dynamics = dynamics
         self.config = config
+        if terminal_value is not None:
+            owner = getattr(terminal_value, "__self__", terminal_value)
+            value_discount, value_dt = getattr(owner, "discount", None), getattr(owner, "dt", None)
+            if value_discount is not None and value_dt is not None:
+                check_terminal_value(config, dynamics.dt, float(value_discount), float(value_dt), type(owner).__name__)
         self.terminal_value = terminal_value
         self.grid = PlanGrid(config.horizon_s, config.point_dt, dynamics.dt, getattr(dynamics, "action_substeps", 1))
+        # gamma^t per dynamics step t and gamma^T for the terminal value; None when undiscounted, so that
+        # gamma = 1 sums exactly as before.
+        self.step_discounts: torch.Tensor | None = None
+        self.terminal_discount = 1.0
+        if config.discount != 1.0:
+            self.step_discounts = config.discount ** torch.arange(self.grid.n_steps, dtype=torch.float64)
+            self.step_discounts = self.step_discounts.to(torch.float32)
+            self.terminal_discount = config.discount**self.grid.n_steps
         self.low = torch.tensor(dynamics.action_low, dtype=torch.float32)
         self.high = torch.tensor(dynamics.action_high, dtype=torch.float32)
         half_range = (self.high - self.low) / 2
@@ -112,7 +160,13 @@ class CEMPlanner:
         if cfg.argmax:
             return PlanResult(best_points, best_rewards, best_return, n_valid, n_evaluated)
         # The elite mean itself was not rolled out; its prediction is the elites' average.
-        return PlanResult(mean, elite_rewards, float(elite_rewards.sum()), n_valid, n_evaluated)
+        return PlanResult(mean, elite_rewards, float(self._discounted_sum(elite_rewards)), n_valid, n_evaluated)
+
+    def _discounted_sum(self, rewards: torch.Tensor) -> torch.Tensor:
+        """``sum_t gamma^t r_t`` over the last axis of ``rewards`` ``[..., T]``."""
+        if self.step_discounts is None:
+            return rewards.sum(-1)
+        return (rewards * self.step_discounts.to(rewards.device)).sum(-1)
 
     def _evaluate(self, start: Any, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Returns ``[N]`` (invalid: -inf), member-averaged rewards ``[N, T]`` and validity ``[N]``."""
@@ -120,9 +174,19 @@ class CEMPlanner:
         with torch.inference_mode():
             rollout = self.dynamics.rollout(start, actions)
         member_rewards = rollout.rewards.to(torch.float32)  # [E, N, T]
-        member_returns = member_rewards.sum(-1)
+        member_returns = self._discounted_sum(member_rewards)
         if self.terminal_value is not None:
-            member_returns = member_returns + self.terminal_value(rollout.observations[:, :, -1]).to(torch.float32)
+            with torch.inference_mode():  # the rollout's tensors are inference tensors; a value net needs no graph
+                terminal = self.terminal_value(rollout.observations[:, :, -1]).to(torch.float32)
+            if tuple(terminal.shape) != tuple(member_returns.shape):
+                raise ValueError(
+                    f"the terminal value returned shape {tuple(terminal.shape)} for observations of shape "
+                    f"{tuple(rollout.observations[:, :, -1].shape)}; it must return one value per member and "
+                    f"sequence, {tuple(member_returns.shape)}"
+                )
+            member_returns = member_returns + (
+                terminal if self.terminal_discount == 1.0 else self.terminal_discount * terminal
+            )
         returns = member_returns.mean(0)
         if self.config.uncertainty_penalty != 0 and len(member_returns) > 1:
             # On the return, not per step: the members' per-step differences are correlated along a

@@ -15,7 +15,7 @@ TRUE_MODEL = "true"
 Precision = Literal["fp32", "bf16"]
 
 # PlannerConfig fields added after configs were first recorded, with the value those records planned with.
-_ADDED_FIELDS: dict[str, Any] = {"precision": "fp32", "uncertainty_penalty": 0.0}
+_ADDED_FIELDS: dict[str, Any] = {"precision": "fp32", "uncertainty_penalty": 0.0, "discount": 1.0}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -45,6 +45,11 @@ class PlannerConfig(JsonConfig):
             whole return). > 0 is pessimistic (prefers plans the members agree on), < 0 optimistic
             (seeks where they disagree, to explore); 0 (the paper) scores the mean alone. One member
             (the simulator) has no spread, so it changes nothing there.
+        discount: gamma per dynamics step, in (0, 1]: a sequence of T dynamics steps returns
+            ``sum_t gamma^t r_t + gamma^T V(x_T)`` (V the terminal value, if any). 1 (the paper) sums
+            the rewards undiscounted; a learned terminal value needs the gamma it was trained with
+            (``mbrl_gym.agents.value.check_value_matches``), or the plan's rewards and V are on
+            different scales.
     """
 
     horizon_s: float = 1.0
@@ -60,6 +65,7 @@ class PlannerConfig(JsonConfig):
     dynamics_dt: float | None = None
     precision: Precision = "fp32"
     uncertainty_penalty: float = 0.0
+    discount: float = 1.0
 
     def _validate(self) -> None:
         self._require_positive_seconds("horizon_s", "point_dt", "replan_interval_s", "dynamics_dt")
@@ -71,11 +77,16 @@ class PlannerConfig(JsonConfig):
             raise ValueError(f"PlannerConfig.elite_fraction must be in (0, 1], got {self.elite_fraction}")
         if self.noise_std < 0:
             raise ValueError(f"PlannerConfig.noise_std must be >= 0, got {self.noise_std}")
+        if not 0 < self.discount <= 1:
+            raise ValueError(
+                f"PlannerConfig.discount must be in (0, 1] (gamma per dynamics step; 1: undiscounted), got "
+                f"{self.discount}; give the terminal value's own gamma, or 1 without one"
+            )
 
     def to_dict(self) -> dict[str, Any]:
-        """The fields as a dict; fields added later (``precision``, ``uncertainty_penalty``) only where
-        they differ from their defaults, so the records and hashes of configs from before they existed
-        (evaluation folders, experiment caches) still match."""
+        """The fields as a dict; fields added later (``precision``, ``uncertainty_penalty``, ``discount``)
+        only where they differ from their defaults, so the records and hashes of configs from before they
+        existed (evaluation folders, experiment caches) still match."""
         fields = super().to_dict()
         for name, default in _ADDED_FIELDS.items():
             if fields[name] == default:
