@@ -22,19 +22,26 @@ def save_model(model: DynamicsEnsemble, path: str | Path, meta: dict[str, Any]) 
     must match (observation layout, action substeps); it is returned by ``load_model``.
     """
     path = Path(path)
+    atomic_write_bytes(path, model_bytes(model, meta))
+    readable = {"format": FORMAT, **_header(model), "meta": meta}
+    atomic_write_json(path.with_suffix(".json"), readable)
+
+
+def model_bytes(model: DynamicsEnsemble, meta: dict[str, Any]) -> bytes:
+    """The content of a ``save_model`` checkpoint file, for containers of their own (a saved agent's zip)."""
     payload = {
         "format": FORMAT,
-        "model_config": model.config.to_dict(),
-        "obs_dim": model.obs_dim,
-        "action_dim": model.action_dim,
+        **_header(model),
         "meta": meta,
         "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
     }
     buffer = io.BytesIO()
     torch.save(payload, buffer)
-    atomic_write_bytes(path, buffer.getvalue())
-    readable = {k: v for k, v in payload.items() if k != "state_dict"}
-    atomic_write_json(path.with_suffix(".json"), readable)
+    return buffer.getvalue()
+
+
+def _header(model: DynamicsEnsemble) -> dict[str, Any]:
+    return {"model_config": model.config.to_dict(), "obs_dim": model.obs_dim, "action_dim": model.action_dim}
 
 
 def checkpoint_path(path: str | Path) -> Path:

@@ -81,6 +81,8 @@ class TrainingConfig(JsonConfig):
             Validation, metrics and saved models are fp32 whatever it is.
         fused_update: Adam as one fused kernel per update instead of a loop over the parameters (the
             same algorithm, deterministic with a seed; rounding differs in the last bits).
+        patience: stop early after this many validations in a row without a better test trajectory
+            MSE (None: run all ``n_updates``). The best model is kept either way.
     """
 
     learning_rate: float = 5e-4
@@ -98,8 +100,11 @@ class TrainingConfig(JsonConfig):
     device: str = "auto"
     precision: Precision = "fp32"
     fused_update: bool = False
+    patience: int | None = None
 
     def _validate(self) -> None:
+        if self.patience is not None and self.patience < 1:
+            raise ValueError(f"TrainingConfig.patience must be >= 1 validations or None, got {self.patience}")
         if self.multi_step_horizon < 1:
             raise ValueError(f"TrainingConfig.multi_step_horizon must be >= 1, got {self.multi_step_horizon}")
         if self.horizon_schedule not in ("constant", "linear"):

@@ -91,6 +91,40 @@ class Trajectories:
             act.append(model_actions(a[blocks]))
         return Trajectories(obs, act, self.dt * k)
 
+    def holdout_blocks(self, block_steps: int, every: int) -> tuple[Trajectories, Trajectories]:
+        """Split off a validation set from within the episodes: ``(train, test)``.
+
+        Each episode is cut into blocks of ``block_steps`` steps and every ``every``-th block is held out
+        (episode i starts counting at its block i, so the held-out blocks fall at different phases of
+        different episodes); the blocks in between stay together as training segments. An agent whose
+        data come one episode at a time validates this way on every episode it has, where holding out
+        whole episodes would leave it nothing to train on or test with early on.
+
+        Raises:
+            ValueError: ``block_steps`` or ``every`` below 1 or 2, or no episode long enough for a test block.
+        """
+        if block_steps < 1 or every < 2:
+            raise ValueError(f"need block_steps >= 1 and every >= 2, got block_steps={block_steps}, every={every}")
+        parts: dict[bool, tuple[list[np.ndarray], list[np.ndarray]]] = {False: ([], []), True: ([], [])}
+        for episode, (o, a) in enumerate(zip(self.observations, self.actions, strict=True)):
+            n_blocks = -(-len(a) // block_steps)
+            held = [(block + episode) % every == 0 for block in range(n_blocks)]
+            start = 0
+            while start < n_blocks:
+                end = start
+                while end < n_blocks and held[end] == held[start]:
+                    end += 1
+                first, last = start * block_steps, min(end * block_steps, len(a))
+                parts[held[start]][0].append(o[first : last + 1])
+                parts[held[start]][1].append(a[first:last])
+                start = end
+        if not parts[True][0] or not parts[False][0]:
+            raise ValueError(
+                f"the episodes ({[len(a) for a in self.actions]} steps) are too short to hold out blocks of "
+                f"{block_steps} steps, one in {every}: shorten the blocks or record longer episodes"
+            )
+        return Trajectories(*parts[False], self.dt), Trajectories(*parts[True], self.dt)
+
     def window_starts(self, length: int) -> np.ndarray:
         """Every window of ``length`` steps, ``[N, 2]`` (episode, start), as ``data.windows.window_starts``."""
         return window_starts([len(a) for a in self.actions], length)

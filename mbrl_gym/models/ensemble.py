@@ -132,6 +132,39 @@ class DynamicsEnsemble(nn.Module):
         covariance = covariance + 1e-9 * torch.eye(self.obs_dim, dtype=torch.float64)
         self.obs_chol.copy_(torch.linalg.cholesky(covariance).float())
 
+    @torch.no_grad()
+    def refit_statistics(self, obs: torch.Tensor, actions: torch.Tensor, next_obs: torch.Tensor) -> None:
+        """``fit_statistics`` on new transitions, keeping what the trained model predicts.
+
+        A warm-started model (an agent retraining on its growing data) needs statistics of the new
+        data, but new standardisers alone would change every prediction. The first layer and the
+        head absorb the change instead: the weights of each input are scaled by its new over its old
+        standard deviation and the bias takes up the shift of its mean (the head likewise for the
+        targets), so the model is the same function of (x, u) before and after. A stochastic
+        model's predicted standard deviation is bounded non-linearly and is left in its standardised
+        units (it changes by the ratio of the targets' spreads).
+        """
+        old_in = self._input_standardization()
+        old_target = self.target_norm.mean.clone(), self.target_norm.std.clone()
+        self.fit_statistics(obs, actions, next_obs)
+        new_in = self._input_standardization()
+        first = cast(EnsembleLinear, self.hidden[0] if len(self.hidden) else self.head)
+        weight, bias = first.weight, first.bias  # [E, in, out], [E, 1, out]
+        bias.add_(torch.einsum("i,eio->eo", (new_in[0] - old_in[0]) / old_in[1], weight)[:, None])
+        weight.mul_((new_in[1] / old_in[1])[None, :, None])
+        # The head's mean outputs (all of them for a deterministic model) in target units.
+        scale = old_target[1] / self.target_norm.std
+        shift = (old_target[0] - self.target_norm.mean) / self.target_norm.std
+        head_w, head_b = self.head.weight[..., : self.obs_dim], self.head.bias[..., : self.obs_dim]
+        head_w.mul_(scale)
+        head_b.mul_(scale).add_(shift)
+
+    def _input_standardization(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Mean and standard deviation of the network's input, observation then action entries."""
+        mean = torch.cat([self.obs_norm.mean, self.action_norm.mean])
+        std = torch.cat([self.obs_norm.std, self.action_norm.std])
+        return mean, std
+
     # -- prediction ---------------------------------------------------------------------------------
 
     def forward(self, obs: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:

@@ -36,7 +36,7 @@ STATE_FILE = "training_state.pt"
 BEST_FILE = "model.pt"
 METRICS_FILE = "metrics.json"
 # Training fields added after states were first written, with the value those states ran with.
-_ADDED_FIELDS = {"precision": "fp32", "fused_update": False}
+_ADDED_FIELDS = {"precision": "fp32", "fused_update": False, "patience": None}
 LOGGED = ("train_loss", "one_step_mse", "trajectory_mse", "log_likelihood", "horizon")
 
 
@@ -118,6 +118,10 @@ class Trainer:
         training: the optimisation, validation and seed settings.
         sampler: the training windows (any ``WindowSource``, at the model's step); default a
             ``WindowSampler`` over ``train``.
+        warm_start: a trained ensemble of the same configuration and sizes to continue from (an agent
+            retraining on its growing data): its weights, with the statistics of ``train`` taken over
+            by ``DynamicsEnsemble.refit_statistics`` (the same predictions). It is validated before
+            the first update, so the result is never worse on ``test`` than where it started.
     """
 
     def __init__(
@@ -127,6 +131,7 @@ class Trainer:
         model_config: ModelConfig,
         training: TrainingConfig,
         sampler: WindowSource | None = None,
+        warm_start: DynamicsEnsemble | None = None,
     ):
         k = multiple_of(model_config.dt, train.dt)
         if k is None:
@@ -140,7 +145,21 @@ class Trainer:
         torch.manual_seed(training.seed)
         self.generator = torch.Generator(device=self.device).manual_seed(training.seed)
         self.model = DynamicsEnsemble(model_config, train.obs_dim, train.action_dim)
-        self.model.fit_statistics(*train_k.transitions())
+        self.warm_started = warm_start is not None
+        if warm_start is None:
+            self.model.fit_statistics(*train_k.transitions())
+        else:
+            if warm_start.config != model_config or (warm_start.obs_dim, warm_start.action_dim) != (
+                train.obs_dim,
+                train.action_dim,
+            ):
+                raise ValueError(
+                    f"warm_start is a {warm_start.config} ensemble over ({warm_start.obs_dim}, "
+                    f"{warm_start.action_dim}); this training builds a {model_config} one over ({train.obs_dim}, "
+                    f"{train.action_dim}): warm-start from a model of the same configuration and task"
+                )
+            self.model.load_state_dict(warm_start.state_dict())
+            self.model.refit_statistics(*train_k.transitions())
         self.model.to(self.device).train()
         # Resolved once here and kept in the training state, so a resumed "auto" run keeps its arithmetic.
         self.precision = resolve_precision(training.precision, self.device, model_config.hidden_sizes)
@@ -192,7 +211,11 @@ class Trainer:
         writer, bar = self._open_logs()
         train_time, trained, running = 0.0, 0, []
         try:
-            while self.update < self.training.n_updates:
+            if self.warm_started and not self.history:  # the starting point is the one to beat
+                metrics = self._validate(0)
+                metrics.update(update=0, horizon=self.training.horizon_at(0))  # no loss: nothing trained yet
+                self._record(metrics, writer, bar)
+            while self.update < self.training.n_updates and not self._out_of_patience():
                 started = time.perf_counter()
                 horizon = self.training.horizon_at(self.update)
                 loss = self._step(horizon)
@@ -216,6 +239,13 @@ class Trainer:
         self.model.eval()
         speed = trained / train_time if train_time > 0 else float("nan")
         return FitResult(self.model, self.best_update, self.history, speed)
+
+    def _out_of_patience(self) -> bool:
+        """Whether the last ``training.patience`` validations all failed to beat the best."""
+        patience = self.training.patience
+        if patience is None or not self.history:
+            return False
+        return self.history[-1]["update"] - self.best_update >= patience * self.training.eval_every
 
     def _step(self, horizon: int) -> float:
         """One optimiser update on freshly drawn windows; its loss."""

@@ -1,0 +1,727 @@
+"""Model-based control in the loop: an agent that learns a dynamics ensemble from its own MPC experience.
+
+``MPCAgent`` has Stable-Baselines3's algorithm surface (``learn``, ``predict``, ``save``/``load``,
+``get_env``, ``set_logger``, SB3 callbacks) around the library's own parts: the data it gathers are
+``Episode``s written to a Minari dataset, the model is a ``DynamicsEnsemble`` fitted by ``Trainer``, and
+it acts with ``MPCPolicy`` over ``LearnedDynamics``. One round of ``learn``:
+
+1. act: ``episodes_per_round`` episodes in the real environment with MPC on the current model (the
+   first round acts at random, or starts from a given dataset instead);
+2. keep: append them to the agent's data (episode files, and the Minari dataset rewritten whole);
+3. fit: retrain the ensemble on all data so far, from the previous round's weights, validating on
+   blocks held out of every episode, and keep the best validation's model.
+
+Every episode has its own environment and planner seeds and every round its own training seed, all
+drawn from ``AgentConfig.seed``; with ``out_dir`` each finished episode and each training's
+checkpoints are on disk, so a run killed at any point and started again with the same arguments
+ends with the same data and model as one that never stopped.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import shutil
+import tempfile
+import time
+import zipfile
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from mbrl_gym.common.config import JsonConfig
+from mbrl_gym.common.io import atomic_write_bytes
+from mbrl_gym.common.run_folder import RunFolder
+from mbrl_gym.common.timesteps import multiple_of
+from mbrl_gym.common.versions import library_versions, machine_record
+from mbrl_gym.data.episode import Episode
+from mbrl_gym.data.wrappers import derive_seed
+from mbrl_gym.envs.task_spec import TaskSpec, get_task_spec, parse_task_name
+from mbrl_gym.models.checkpoint import load_model, model_bytes
+from mbrl_gym.models.config import ModelConfig, TrainingConfig, model_preset
+from mbrl_gym.models.data import Trajectories
+from mbrl_gym.models.ensemble import DynamicsEnsemble
+from mbrl_gym.models.trainer import FitResult, Trainer
+from mbrl_gym.planning.config import PlannerConfig, planner_preset
+from mbrl_gym.planning.learned import LearnedDynamics
+from mbrl_gym.planning.mpc_policy import MPCPolicy
+
+STATE_FILE = "agent_state.json"
+AGENT_FILE = "agent.json"
+MODEL_FILE = "model.pt"
+# Seed streams of one agent (derive_seed(seed, stream, index)): independent, and stable under resume.
+_ENV_STREAM, _PLANNER_STREAM, _TRAINING_STREAM, _RANDOM_STREAM = 1, 2, 3, 4
+
+
+@dataclass(frozen=True)
+class AgentConfig(JsonConfig):
+    """What an ``MPCAgent`` does each round. Unset parts take the task's Table 1 settings.
+
+    Attributes:
+        task: the suite task, e.g. ``"cartpole-swingup"``.
+        initial_episodes: random-action episodes (uniform in the action bounds) before the first model;
+            with an initial dataset none are run.
+        episodes_per_round: MPC episodes between two trainings.
+        updates_per_round: most gradient updates per round's training (``training.patience`` may stop it
+            earlier).
+        warm_start: each round continues from the previous round's weights (True), or trains a fresh
+            ensemble from scratch (False).
+        validation_block_s: the validation set is every ``validation_every``-th block of this many seconds
+            of every episode (``Trajectories.holdout_blocks``).
+        validation_every: one in how many blocks is held out.
+        model: the ensemble; default Table 1's deterministic model of the task.
+        training: each round's optimisation; default Table 1's with the multi-step horizon capped at 5
+            (the loop retrains every round: H = 5 costs a quarter of cartpole's H = 20, and the paper's
+            ablation finds H of 3-5 best), validated every 500 updates. Its ``n_updates`` is replaced by
+            ``updates_per_round`` and its seed by one drawn per round.
+        planner: the MPC; default Table 1's planner of the task.
+        uncertainty_penalty_by_round: the planner's ``uncertainty_penalty`` in the MPC rounds 1, 2, ...
+            (e.g. ``(-0.5, -0.5)``: optimistic exploration in the first two); later rounds use the
+            planner's own.
+        control_dt: the environment's control step, seconds; default the planner's replan interval.
+        time_limit_s: episode length, seconds; default dm_control's.
+        seed: every seed of the run (episodes, planners, trainings) is drawn from it.
+    """
+
+    task: str
+    initial_episodes: int = 1
+    episodes_per_round: int = 1
+    updates_per_round: int = 4000
+    warm_start: bool = True
+    validation_block_s: float = 1.0
+    validation_every: int = 5
+    model: ModelConfig | None = None
+    training: TrainingConfig | None = None
+    planner: PlannerConfig | None = None
+    uncertainty_penalty_by_round: tuple[float, ...] = ()
+    control_dt: float | None = None
+    time_limit_s: float | None = None
+    seed: int = 0
+
+    def _validate(self) -> None:
+        parse_task_name(self.task)  # names an unknown task with the known ones
+        for name in ("episodes_per_round", "updates_per_round"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"AgentConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if self.initial_episodes < 0:
+            raise ValueError(f"AgentConfig.initial_episodes must be >= 0, got {self.initial_episodes}")
+        if self.validation_every < 2:
+            raise ValueError(f"AgentConfig.validation_every must be >= 2 blocks, got {self.validation_every}")
+        self._require_positive_seconds("validation_block_s", "control_dt", "time_limit_s")
+        if self.seed < 0:
+            raise ValueError(f"AgentConfig.seed must be >= 0, got {self.seed}")
+
+    def resolved(self) -> AgentConfig:
+        """This config with the model, training and planner filled in from the task's presets."""
+        model, training = model_preset(self.task, "deterministic")
+        if self.training is None:
+            training = training.replace(multi_step_horizon=min(training.multi_step_horizon, 5), eval_every=500)
+        return self.replace(
+            model=model if self.model is None else self.model,
+            training=(training if self.training is None else self.training).replace(n_updates=self.updates_per_round),
+            planner=planner_preset(self.task) if self.planner is None else self.planner,
+        )
+
+    def planner_for_round(self, mpc_round: int) -> PlannerConfig:
+        """The planner of MPC round ``mpc_round`` (1 is the first with a model)."""
+        assert self.planner is not None, "resolve the config first"
+        schedule = self.uncertainty_penalty_by_round
+        if 1 <= mpc_round <= len(schedule):
+            return self.planner.replace(uncertainty_penalty=schedule[mpc_round - 1])
+        return self.planner
+
+
+class UniformRandomPolicy:
+    """Actions drawn uniformly within the bounds, from a seeded generator (the first round's data)."""
+
+    def __init__(self, low: np.ndarray, high: np.ndarray, seed: int):
+        self.low, self.high = np.asarray(low, np.float32), np.asarray(high, np.float32)
+        self.rng = np.random.default_rng(seed)
+
+    def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic=False):
+        n = len(observation) if np.ndim(observation) == 2 else None
+        shape = self.low.shape if n is None else (n, *self.low.shape)
+        return self.rng.uniform(self.low, self.high, size=shape).astype(np.float32), state
+
+
+class MPCAgent:
+    """Learns a dynamics ensemble from its own experience and acts with CEM-MPC on it.
+
+    Args:
+        env: the environment: a task name (``"cartpole-swingup"``), an mbrl_gym Gymnasium env, or an SB3
+            ``VecEnv`` of one such env. Made from a name, it runs at ``config.control_dt``.
+        config: what to do each round; default ``AgentConfig(task=<the env's task>)``.
+        out_dir: the run folder. Everything the agent learns goes there as it goes (episodes, the Minari
+            dataset, every round's training, TensorBoard), and an agent built on a folder that holds a run
+            continues it. None: in memory only.
+        init_dataset: a dataset to start from instead of random episodes: anything ``load_episodes`` takes
+            (a ``collect`` output folder, a Minari id or path); its episodes join the agent's data.
+        tensorboard_log: folder of the TensorBoard logs (SB3's argument); default ``out_dir/tensorboard``.
+        verbose: 0 silent, 1 one line per round (SB3's logger to stdout as well).
+        device: torch device of the model.
+        progress: tqdm bars for the trainings.
+    """
+
+    def __init__(
+        self,
+        env: gym.Env | Any | str,
+        config: AgentConfig | None = None,
+        *,
+        out_dir: str | Path | None = None,
+        init_dataset: Any = None,
+        tensorboard_log: str | None = None,
+        verbose: int = 1,
+        device: str = "cpu",
+        progress: bool = False,
+    ):
+        task = config.task if config is not None else None
+        self.env, base = _vec_env(env, task, config)
+        self.spec: TaskSpec = base.spec_task
+        config = AgentConfig(task=self.spec.name) if config is None else config
+        if get_task_spec(config.task).name != self.spec.name:
+            raise ValueError(f"AgentConfig.task is {config.task!r} but the environment runs {self.spec.name}")
+        if self.spec.reward is None:
+            raise ValueError(f"{self.spec.name} has no batched reward, so an agent cannot plan on it")
+        if config.initial_episodes == 0 and init_dataset is None:
+            raise ValueError("AgentConfig.initial_episodes is 0 and no init_dataset is given: the agent has no data")
+        self.config = config.resolved()
+        self.control_dt = float(base.control_dt)
+        self._check_steps()
+        self.device = torch.device(device)
+        self.verbose, self.progress = verbose, progress
+        self.tensorboard_log = tensorboard_log
+        self.init_dataset = None if init_dataset is None else str(init_dataset)
+        self.folder = RunFolder(out_dir, "agent run") if out_dir is not None else None
+        self.episodes: list[Episode] = []
+        self.rounds: list[dict[str, Any]] = []  # one row per finished training
+        self.model: DynamicsEnsemble | None = None
+        self.num_timesteps = 0
+        self.policy: MPCPolicy | None = None
+        self._last_obs: np.ndarray | None = None
+        self._last_episode_starts = np.ones(1, dtype=bool)
+        self._logger: Any = None
+        if self.folder is not None:
+            self._open_folder()
+        if not self.episodes and self.init_dataset is not None:
+            self._add_initial_dataset()
+
+    # -- SB3's algorithm surface ----------------------------------------------------------------------
+
+    def learn(
+        self,
+        total_timesteps: int,
+        callback: Any = None,
+        log_interval: int = 1,
+        tb_log_name: str = "MPCAgent",
+        progress_bar: bool = False,
+    ) -> MPCAgent:
+        """Run rounds until the agent has taken ``total_timesteps`` environment steps in all (the last
+        round's episodes are finished; steps of an initial dataset do not count).
+
+        Unlike SB3's default, the count is the agent's whole life, not this call's: an agent resumed from
+        its ``out_dir`` and called with the same total continues where the killed run stopped, and to
+        train further you pass a larger total.
+
+        Args:
+            total_timesteps: environment steps, counting every earlier ``learn`` and the resumed run's.
+            callback: SB3 callback(s) (a ``BaseCallback``, a list of them, or a function of
+                ``(locals, globals)``); called at every environment step.
+            log_interval: rounds between logger dumps (scores, model validation, replan time, data size).
+            tb_log_name: name of the TensorBoard run.
+            progress_bar: a tqdm bar over the environment steps.
+        """
+        if total_timesteps < 0:
+            raise ValueError(f"total_timesteps must be >= 0, got {total_timesteps}")
+        callback = self._setup_learn(total_timesteps, callback, tb_log_name, progress_bar)
+        callback.on_training_start(locals(), globals())
+        try:
+            round_index = len(self.rounds)
+            # A round whose episodes are (partly) kept but whose training is not is finished first, whatever
+            # the total: it is where a killed run stopped. Round 0 (the first model) always runs.
+            while round_index == 0 or self._round_started(round_index) or self.num_timesteps < total_timesteps:
+                if not self._collect(round_index, callback):
+                    break
+                self._fit(round_index, log_interval)
+                round_index += 1
+        finally:
+            callback.on_training_end()
+        return self
+
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: Any = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, Any]:
+        """MPC on the current model (SB3's signature; the planner is seeded, ``deterministic`` changes nothing).
+
+        Raises:
+            RuntimeError: the agent has no model yet (call ``learn`` first).
+        """
+        if self.policy is None:
+            raise RuntimeError("the agent has no model yet: call learn() (or load a saved agent) before predict()")
+        return self.policy.predict(observation, state, episode_start, deterministic)
+
+    def get_env(self) -> Any:
+        """The (vectorised) environment the agent acts in."""
+        return self.env
+
+    def get_vec_normalize_env(self) -> None:
+        """SB3's EvalCallback syncs normalisation statistics; the agent's observations are raw."""
+        return None
+
+    @property
+    def logger(self) -> Any:
+        if self._logger is None:
+            from stable_baselines3.common.logger import Logger
+
+            self._logger = Logger(folder=None, output_formats=[])
+        return self._logger
+
+    def set_logger(self, logger: Any) -> None:
+        """Log to an SB3 ``Logger`` (``stable_baselines3.common.logger.configure(...)``) instead of the default."""
+        self._logger = logger
+        self._custom_logger = True
+
+    def save(self, path: str | Path) -> Path:
+        """Write the agent (its config and current model; not its data, as SB3 leaves out replay buffers)
+        to one zip file, ``path`` with ``.zip`` added where it has no suffix; returns the file's path."""
+        if self.model is None:
+            raise RuntimeError("the agent has no model yet: nothing to save (call learn() first)")
+        path = Path(path)
+        path = path if path.suffix else path.with_suffix(".zip")
+        buffer = io.BytesIO()
+        with zipfile.ZipFile(buffer, "w") as archive:
+            archive.writestr(AGENT_FILE, self.config.to_json())
+            archive.writestr(MODEL_FILE, model_bytes(self.model, self._model_meta()))
+        atomic_write_bytes(path, buffer.getvalue())
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path, env: gym.Env | Any | str | None = None, **kwargs: Any) -> MPCAgent:
+        """An agent saved with ``save`` (a zip file), or a run folder's agent as it stands (its last model).
+
+        Args:
+            path: the zip file, or an ``out_dir`` folder.
+            env: the environment to act in; default one made for the saved task.
+            kwargs: other ``MPCAgent`` arguments (``device``, ``verbose``, ...).
+
+        Raises:
+            ValueError: ``path`` is neither a saved agent nor an agent's run folder.
+        """
+        path = Path(path)
+        if path.is_dir():
+            record = RunFolder(path, "agent run").saved_config()
+            if record is None or "agent" not in record:
+                raise ValueError(
+                    f"{path} is not an MPCAgent run folder (no agent config.json); give a saved agent's .zip"
+                )
+            config = AgentConfig.from_dict(record["agent"])
+            return cls(config.task if env is None else env, config, out_dir=path, **kwargs)
+        try:
+            with zipfile.ZipFile(path) as archive:
+                config = AgentConfig.from_dict(json.loads(archive.read(AGENT_FILE).decode()))
+                weights = archive.read(MODEL_FILE)
+        except (zipfile.BadZipFile, KeyError, UnicodeDecodeError, json.JSONDecodeError) as error:
+            raise ValueError(f"{path} is not a saved MPCAgent ({error}); save one with MPCAgent.save") from None
+        agent = cls(config.task if env is None else env, config, **kwargs)
+        with tempfile.TemporaryDirectory() as scratch:
+            file = Path(scratch, MODEL_FILE)
+            file.write_bytes(weights)
+            agent._set_model(load_model(file, agent.device, remedy=f"save the agent again ({path})")[0])
+        return agent
+
+    # -- the rounds -------------------------------------------------------------------------------------
+
+    def _collect(self, round_index: int, callback: Any) -> bool:
+        """Act for one round (random in round 0, MPC after), keeping each episode; False where a callback
+        stopped training. Episodes of the round already kept (a resumed run) are not run again."""
+        if round_index == 0:
+            wanted = 0 if self.init_dataset is not None else self.config.initial_episodes
+        else:
+            wanted = self.config.episodes_per_round
+        done = sum(1 for e in self.episodes if e.metadata.get("round") == round_index and "source" not in e.metadata)
+        for _ in range(wanted - done):
+            episode = self._run_episode(len(self.episodes), round_index, callback)
+            if episode is None:
+                return False
+            self._keep(episode)
+        return True
+
+    def _round_started(self, round_index: int) -> bool:
+        return any(e.metadata.get("round") == round_index and "source" not in e.metadata for e in self.episodes)
+
+    def _run_episode(self, index: int, round_index: int, callback: Any) -> Episode | None:
+        """Episode ``index`` of the agent's data, from its own seeds; None where a callback stopped it."""
+        env_seed = derive_seed(self.config.seed, _ENV_STREAM, index)
+        policy: Any
+        if round_index == 0:
+            policy = UniformRandomPolicy(
+                self.spec.action_low, self.spec.action_high, derive_seed(self.config.seed, _RANDOM_STREAM, index)
+            )
+        else:
+            policy = self._mpc(round_index, derive_seed(self.config.seed, _PLANNER_STREAM, index))
+        callback.on_rollout_start()
+        started = time.perf_counter()
+        self.env.seed(env_seed)
+        obs = self.env.reset()
+        self._last_obs, self._last_episode_starts = obs, np.ones(1, dtype=bool)
+        observations: list[np.ndarray] = [obs[0]]
+        actions: list[np.ndarray] = []
+        rewards: list[float] = []
+        task_rewards: list[float] = []
+        while True:
+            action, _ = policy.predict(self._last_obs, episode_start=self._last_episode_starts)
+            action = np.asarray(action, dtype=np.float32).reshape(1, -1)
+            new_obs, step_rewards, dones, infos = self.env.step(action)
+            self.num_timesteps += 1
+            callback.update_locals(
+                {"actions": action, "new_obs": new_obs, "rewards": step_rewards, "dones": dones, "infos": infos}
+            )
+            if not callback.on_step():
+                self.num_timesteps -= len(actions) + 1  # the unfinished episode is not kept
+                return None
+            actions.append(action[0])
+            rewards.append(float(step_rewards[0]))
+            task_rewards.append(float(infos[0].get("task_reward", np.nan)))
+            done = bool(dones[0])
+            observations.append(infos[0]["terminal_observation"] if done else new_obs[0])
+            self._last_obs, self._last_episode_starts = new_obs, dones
+            if done:
+                break
+        callback.on_rollout_end()
+        info = infos[0]
+        truncated = bool(info.get("TimeLimit.truncated", False))
+        steps = len(actions)
+        metadata = {k: float(info[k]) for k in ("score", "task_score") if k in info}
+        metadata.update(round=round_index, wall_s=time.perf_counter() - started)
+        if isinstance(policy, MPCPolicy):
+            history = policy.diagnostics()
+            replans = [d.planning_time_s for d in history if d.replanned]
+            gaps = [d.reward_discrepancy for d in history if d.reward_discrepancy is not None]
+            metadata.update(replan_time_s=float(np.median(replans)), reward_discrepancy=float(np.mean(gaps)))
+        return Episode(
+            observations=np.stack(observations).astype(np.float32),
+            actions=np.stack(actions),
+            rewards=np.asarray(rewards, dtype=np.float64),
+            terminations=np.asarray([False] * (steps - 1) + [done and not truncated]),
+            truncations=np.asarray([False] * (steps - 1) + [truncated]),
+            infos={"task_reward": np.asarray(task_rewards, dtype=np.float64)},
+            id=index,
+            seed=env_seed,
+            metadata=metadata,
+        )
+
+    def _mpc(self, mpc_round: int, seed: int) -> MPCPolicy:
+        """MPC with the current model, as planned in round ``mpc_round``, seeded with ``seed``."""
+        assert self.model is not None and self.spec.reward is not None
+        dynamics = LearnedDynamics(
+            self.model,
+            self.spec.reward,
+            self.spec.action_low,
+            self.spec.action_high,
+            action_substeps=self._action_substeps(),
+            device=self.device,
+            seed=seed,
+            task=self.spec.name,
+        )
+        return MPCPolicy(dynamics, self.config.planner_for_round(mpc_round), self.control_dt, seed=seed, env=self.env)
+
+    def _fit(self, round_index: int, log_interval: int) -> FitResult:
+        """Train on every episode so far (from the previous round's model where ``warm_start``)."""
+        config = self.config
+        assert config.model is not None and config.training is not None
+        data = Trajectories(
+            [e.observations.astype(np.float32) for e in self.episodes],
+            [e.actions.astype(np.float32) for e in self.episodes],
+            self.control_dt,
+        )
+        block = max(1, round(config.validation_block_s / self.control_dt))
+        train, test = data.holdout_blocks(block, config.validation_every)
+        training = config.training.replace(seed=derive_seed(config.seed, _TRAINING_STREAM, round_index) % 2**31)
+        warm = self.model if config.warm_start else None
+        trainer = Trainer(train, test, config.model, training, warm_start=warm)
+        out = None if self.folder is None else self.folder.path("rounds", f"round_{round_index:03d}", "model")
+        meta = {
+            "task": self.spec.name,
+            "observation_layout": self.spec.layout.sizes(),
+            "agent_round": round_index,
+            "train_transitions": train.n_transitions,
+            "test_transitions": test.n_transitions,
+        }
+        started = time.perf_counter()
+        fit = trainer.fit(out, meta, progress=self.progress)
+        self._set_model(fit.model)
+        row = self._round_row(round_index, fit, time.perf_counter() - started)
+        self.rounds.append(row)
+        if self.folder is not None:
+            self._write_state()
+        self._log_round(row, dump=(len(self.rounds) % max(1, log_interval) == 0))
+        return fit
+
+    def _round_row(self, round_index: int, fit: FitResult, train_s: float) -> dict[str, Any]:
+        acted = [e for e in self.episodes if e.metadata.get("round") == round_index]
+        best = fit.best
+        return {
+            "round": round_index,
+            "episodes": [int(e.id) for e in acted if e.id is not None],
+            "env_steps": self.num_timesteps,
+            "transitions": sum(len(e) for e in self.episodes),
+            "task_scores": [e.metadata.get("task_score") for e in acted],
+            "scores": [e.metadata.get("score") for e in acted],
+            "replan_time_s": [e.metadata.get("replan_time_s") for e in acted if "replan_time_s" in e.metadata],
+            "reward_discrepancy": [
+                e.metadata["reward_discrepancy"] for e in acted if "reward_discrepancy" in e.metadata
+            ],
+            "model_trajectory_mse": best["trajectory_mse"],
+            "model_one_step_mse": best["one_step_mse"],
+            "model_best_update": fit.best_update,
+            "model_updates": fit.final["update"],
+            "train_s": train_s,
+        }
+
+    # -- data ---------------------------------------------------------------------------------------
+
+    def _keep(self, episode: Episode) -> None:
+        self.episodes.append(episode)
+        if self.folder is not None:
+            atomic_write_bytes(self._episode_path(int(episode.id or 0)), episode.to_npz_bytes())
+
+    def _episode_path(self, index: int) -> Path:
+        assert self.folder is not None
+        return self.folder.path("episodes", f"episode_{index:06d}.npz")
+
+    def _add_initial_dataset(self) -> None:
+        from mbrl_gym.data.loader import load_episodes
+
+        loaded = load_episodes(self.init_dataset, task=self.spec.name)
+        loaded.check_compatible(self.spec, control_dt=self.config.model.dt if self.config.model else None)
+        if loaded.info.control_dt is None or multiple_of(float(loaded.info.control_dt), self.control_dt) != 1:
+            raise ValueError(
+                f"the initial dataset {self.init_dataset} was recorded at a control step of "
+                f"{loaded.info.control_dt} s, the agent's environment runs at {self.control_dt} s: record it at the "
+                "same step"
+            )
+        for source in loaded:
+            self._keep(
+                Episode(
+                    observations=np.asarray(source.observations, dtype=np.float32),
+                    actions=np.asarray(source.actions, dtype=np.float32),
+                    rewards=np.asarray(source.rewards, dtype=np.float64),
+                    terminations=np.asarray(source.terminations, dtype=bool),
+                    truncations=np.asarray(source.truncations, dtype=bool),
+                    id=len(self.episodes),
+                    seed=source.seed,
+                    snapshot=source.snapshot,
+                    metadata={"round": 0, "source": str(self.init_dataset)},
+                )
+            )
+
+    def dataset_episodes(self) -> list[Episode]:
+        """Every episode of the agent's data, in the order it was gathered (an initial dataset's first)."""
+        return list(self.episodes)
+
+    # -- the run folder ---------------------------------------------------------------------------------
+
+    def _open_folder(self) -> None:
+        assert self.folder is not None
+        record = {"agent": self.config.to_dict(), "init_dataset": self.init_dataset, "control_dt": self.control_dt}
+        state = self.folder.read_json(STATE_FILE)
+        episodes = sorted(self.folder.path("episodes").glob("episode_*.npz")) if self.folder.root.exists() else []
+        self.folder.claim(record, has_results=bool(state or episodes), results="a run")
+        self.episodes = [Episode.from_npz(path) for path in episodes]
+        # Every kept episode the agent ran counts, those of an interrupted round too.
+        self.num_timesteps = sum(len(e) for e in self.episodes if "source" not in e.metadata)
+        for position, episode in enumerate(self.episodes):
+            if episode.id != position:
+                raise self.folder.corrupt(
+                    self._episode_path(position), f"episode {position} is missing or out of order"
+                )
+        if state is None:
+            return
+        self.rounds = list(state["rounds"])
+        if self.rounds:
+            last = self.folder.path("rounds", f"round_{len(self.rounds) - 1:03d}", "model", MODEL_FILE)
+            if not last.exists():
+                raise self.folder.missing(last)
+            self._set_model(load_model(last, self.device)[0])
+
+    def _write_state(self) -> None:
+        assert self.folder is not None
+        self.folder.write_json(
+            STATE_FILE,
+            {
+                "rounds": self.rounds,
+                "num_timesteps": self.num_timesteps,
+                "versions": library_versions(),
+                "machine": machine_record(),
+            },
+        )
+        self._write_minari()
+        self._plot_scores()
+
+    def _write_minari(self) -> None:
+        """The agent's data as one Minari dataset (``dataset/``), rebuilt whole and swapped in by a rename."""
+        from mbrl_gym.data.minari_io import replace_dir, write_dataset
+
+        assert self.folder is not None
+        env = self.env.envs[0]
+        if env.spec is None:
+            return  # an env not made with gym.make has no spec for Minari; the episode files hold the data
+        tmp = self.folder.path(".dataset-tmp")
+        if tmp.exists():
+            shutil.rmtree(tmp)
+        write_dataset(
+            f"mbrl_gym/{self.spec.name}-mpc-agent-v0",
+            [self.episodes],
+            env,
+            tmp,
+            {
+                "kind": "mpc_agent",
+                "task": self.spec.name,
+                "control_dt": self.control_dt,
+                "agent": self.config.to_dict(),
+            },
+            algorithm_name="mbrl_gym-MPCAgent",
+            description=f"{self.spec.name}: every episode of an mbrl_gym MPCAgent (round 0 random or a given dataset)",
+            ref_max_score=float(len(self.episodes[0])),
+        )
+        replace_dir(tmp, self.folder.path("dataset"))
+
+    # -- internals ---------------------------------------------------------------------------------------
+
+    def _set_model(self, model: DynamicsEnsemble) -> None:
+        self.model = model.to(self.device).eval()
+        # The agent's own predict plans in the last MPC round's way, seeded from the run's seed.
+        self.policy = self._mpc(len(self.rounds) + 1, derive_seed(self.config.seed, _PLANNER_STREAM, 2**20))
+
+    def _model_meta(self) -> dict[str, Any]:
+        return {
+            "task": self.spec.name,
+            "observation_layout": self.spec.layout.sizes(),
+            "data_dt": self.control_dt,
+            "action_substeps": self._action_substeps(),
+        }
+
+    def _action_substeps(self) -> int:
+        assert self.config.model is not None
+        k = multiple_of(self.config.model.dt, self.control_dt)
+        assert k is not None
+        return k
+
+    def _check_steps(self) -> None:
+        assert self.config.model is not None and self.config.planner is not None
+        if multiple_of(self.config.model.dt, self.control_dt) is None:
+            raise ValueError(
+                f"the model's dt {self.config.model.dt} s is not a whole multiple of the environment's control step "
+                f"{self.control_dt} s; set AgentConfig.control_dt or ModelConfig.dt so that it is"
+            )
+
+    def _setup_learn(self, total_timesteps: int, callback: Any, tb_log_name: str, progress_bar: bool) -> Any:
+        from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback
+
+        if not getattr(self, "_custom_logger", False):
+            from stable_baselines3.common.logger import configure
+
+            tensorboard = self.tensorboard_log
+            if tensorboard is None and self.folder is not None:
+                tensorboard = str(self.folder.path("tensorboard"))
+            formats = (["stdout"] if self.verbose >= 1 else []) + (["tensorboard"] if tensorboard else [])
+            self._logger = configure(str(Path(tensorboard) / tb_log_name) if tensorboard else None, formats)
+        callbacks: list[BaseCallback] = []
+        if isinstance(callback, BaseCallback):
+            callbacks.append(callback)
+        elif isinstance(callback, Sequence):
+            callbacks.extend(callback)
+        elif callable(callback):
+            callbacks.append(ConvertCallback(callback))
+        elif callback is not None:
+            raise TypeError(
+                f"callback must be an SB3 BaseCallback, a list of them or a function, got {type(callback).__name__}"
+            )
+        if progress_bar:
+            from mbrl_gym.data.callbacks import TqdmProgress
+
+            callbacks.append(TqdmProgress(total_timesteps, f"{self.spec.name} agent"))
+        merged = CallbackList(callbacks)
+        merged.init_callback(self)  # type: ignore[arg-type]  # duck-typed: the surface of an SB3 algorithm
+        return merged
+
+    def _log_round(self, row: dict[str, Any], dump: bool) -> None:
+        log = self.logger
+        scores = [s for s in row["task_scores"] if s is not None]
+        if scores:
+            log.record("rollout/task_score", float(np.mean(scores)))
+        if row["replan_time_s"]:
+            log.record("mpc/replan_time_s", float(np.median(row["replan_time_s"])))
+        if row["reward_discrepancy"]:
+            log.record("mpc/reward_discrepancy", float(np.mean(row["reward_discrepancy"])))
+        log.record("model/trajectory_mse", row["model_trajectory_mse"])
+        log.record("model/one_step_mse", row["model_one_step_mse"])
+        log.record("model/updates", row["model_updates"])
+        log.record("data/transitions", row["transitions"])
+        log.record("time/round", row["round"])
+        log.record("time/train_s", row["train_s"])
+        if dump:
+            log.dump(step=self.num_timesteps)
+
+    def _plot_scores(self) -> None:
+        """``scores.png`` in the run folder: each episode's dm_control score against environment steps."""
+        from mbrl_gym.common.plotting import pyplot, save_figure
+
+        assert self.folder is not None
+        acted = [e for e in self.episodes if "source" not in e.metadata and "task_score" in e.metadata]
+        if not acted:
+            return
+        plt = pyplot()
+        steps = np.cumsum([len(e) for e in acted])
+        fig, ax = plt.subplots(figsize=(6, 3.2))
+        ax.plot(steps, [e.metadata["task_score"] for e in acted], "o-")
+        ax.set_xlabel("environment steps")
+        ax.set_ylabel("episode score (dm_control reward)")
+        ax.set_ylim(0, 1000)
+        ax.set_title(f"{self.spec.name}: MPCAgent")
+        fig.tight_layout()
+        save_figure(fig, self.folder.path("scores.png"))
+
+    def __repr__(self) -> str:
+        return f"MPCAgent({self.spec.name}, {len(self.episodes)} episodes, {len(self.rounds)} rounds trained)"
+
+
+def _vec_env(env: Any, task: str | None, config: AgentConfig | None) -> tuple[Any, Any]:
+    """``(DummyVecEnv of one env, its DMCEnv)`` from a task name, a Gymnasium env or a one-env VecEnv."""
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
+
+    from mbrl_gym.envs.dmc_env import DMCEnv
+
+    if isinstance(env, str):
+        spec = get_task_spec(env)
+        resolved = (config or AgentConfig(task=spec.name)).resolved()
+        assert resolved.planner is not None
+        kwargs: dict[str, Any] = {}
+        control_dt = resolved.control_dt or resolved.planner.replan_interval_s
+        if control_dt is not None:
+            kwargs["control_timestep"] = control_dt
+        if resolved.time_limit_s is not None:
+            kwargs["time_limit_s"] = resolved.time_limit_s
+        made = gym.make(spec.env_id, **kwargs)
+        venv = DummyVecEnv([lambda: made])
+    elif isinstance(env, VecEnv):
+        if env.num_envs != 1 or not isinstance(env, DummyVecEnv):
+            raise ValueError(f"MPCAgent acts in one environment: give a gym env or a DummyVecEnv of one, got {env}")
+        venv = env
+    elif isinstance(env, gym.Env):
+        single = env
+        venv = DummyVecEnv([lambda: single])
+    else:
+        raise TypeError(f"env must be a task name, a Gymnasium env or a DummyVecEnv, got {type(env).__name__}")
+    base = venv.envs[0].unwrapped
+    if not isinstance(base, DMCEnv):
+        raise TypeError(f"MPCAgent needs an mbrl_gym suite environment, got {type(base).__name__} under the wrappers")
+    return venv, base
