@@ -1,0 +1,290 @@
+"""Distillation into an SB3 TD3 actor, against teachers whose actions are known in closed form."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from stable_baselines3 import TD3
+
+from mbrl_gym.agents.distill import DistillConfig, distill, time_predict
+from mbrl_gym.planning import planner_preset, true_model_policy
+
+# A cheap schedule: 0.5 s episodes (50 steps at cartpole's 0.01 s), two DAgger iterations.
+FAST = DistillConfig(iterations=2, bc_episodes=2, epochs=40, eval_episodes=1, timing_observations=0)
+
+
+def make_env(seconds: float = 0.5) -> gym.Env:
+    return gym.make("mbrl_gym/cartpole-swingup-v0", time_limit_s=seconds)
+
+
+class LinearTeacher:
+    """u = clip(offset + scale * K x) in the env's units: a feedback law whose action at any state is known."""
+
+    K = np.array([[0.3, -0.2, 0.5, 0.1, -0.05]])
+
+    def __init__(self, offset: float = 0.0, scale: float = 1.0, low: float = -1.0, high: float = 1.0):
+        self.offset, self.scale, self.low, self.high = offset, scale, low, high
+        self.calls = 0
+        self.starts: list[int] = []
+
+    def action(self, obs: np.ndarray) -> np.ndarray:
+        x = np.asarray(obs, dtype=np.float64).reshape(-1, 5)
+        return np.clip(self.offset + self.scale * x @ self.K.T, self.low, self.high).astype(np.float32)
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=False):
+        if episode_start is not None and np.any(episode_start):
+            self.starts.append(self.calls)
+        self.calls += 1
+        return self.action(obs)[0], state
+
+
+class FailingTeacher(LinearTeacher):
+    """The linear teacher, killed (an exception, as a SIGKILL would stop it) at its ``fail_at``-th call."""
+
+    def __init__(self, fail_at: int):
+        super().__init__()
+        self.fail_at = fail_at
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=False):
+        if self.calls == self.fail_at:
+            raise KeyboardInterrupt("killed mid-iteration")
+        return super().predict(obs, state, episode_start, deterministic)
+
+
+def teacher_states(teacher: LinearTeacher, env: gym.Env, seed: int) -> np.ndarray:
+    """The observations of one episode the teacher drives from ``reset(seed)``."""
+    obs, _ = env.reset(seed=seed)
+    states, done = [obs], False
+    while not done:
+        obs, _, terminated, truncated, _ = env.step(teacher.action(obs)[0])
+        states.append(obs)
+        done = terminated or truncated
+    return np.stack(states[:-1])
+
+
+def actor_parameters(model: TD3) -> list[torch.Tensor]:
+    return [p.detach().clone() for p in model.actor.parameters()]
+
+
+def test_the_student_reproduces_the_teacher_in_asymmetric_action_bounds():
+    # Bounds [0, 4] make SB3's scaling (tanh output [-1, 1] -> [low, high]) matter: a student trained on the
+    # env's units, or unscaled the wrong way, misses the teacher by about 2.
+    env = gym.wrappers.RescaleAction(
+        make_env(), min_action=np.zeros(1, np.float32), max_action=np.full(1, 4, np.float32)
+    )
+    teacher = LinearTeacher(offset=2.0, scale=2.0, low=0.0, high=4.0)
+    result = distill(teacher, env, FAST, progress=False)
+    # Held-out states: an episode of the teacher from a seed no collected episode used, against the closed form.
+    held_out = teacher_states(teacher, env, seed=12345)
+    predicted, _ = result.model.predict(held_out, deterministic=True)
+    rms = float(np.sqrt(np.mean((predicted - teacher.action(held_out)) ** 2)))
+    assert rms < 0.02 * 4.0, rms  # within 2% of the action range
+    assert np.all((predicted >= 0.0) & (predicted <= 4.0))
+    # The training data are the closed form's actions at the visited states.
+    np.testing.assert_allclose(result.actions, teacher.action(result.observations), atol=1e-6)
+    assert result.history[-1]["bc_loss"] < 1e-3
+    # With the teacher alone in iteration 0 the summary carries its score; each step asked it once.
+    assert result.summary["teacher_score"] == pytest.approx(np.mean(result.history[0]["collected_scores"]))
+    assert teacher.calls == 50 * (FAST.bc_episodes + FAST.iterations * FAST.episodes_per_iteration)
+    assert teacher.starts == [0, 50, 100, 150]  # episode_start at every episode's first step, and only there
+
+
+def test_dagger_labels_the_states_the_student_visited(tmp_path):
+    # An undertrained student (1 epoch) drifts far from the teacher; beta0 = 0: iteration 1 is the student alone.
+    config = FAST.replace(iterations=1, epochs=1, beta0=0.0)
+    teacher = LinearTeacher()
+    env = make_env()
+    result = distill(teacher, env, config, out_dir=tmp_path, progress=False)
+    first = TD3.load(tmp_path / "iterations" / "000" / "student.zip")
+    with np.load(tmp_path / "iterations" / "001" / "data.npz") as stored:
+        labelled, labels = stored["observations"], stored["actions"]
+    # Replay the iteration-0 student alone from the collection's reset seed: its trajectory is the labelled one.
+    obs, _ = env.reset(seed=config.episode_seed(1, 0))
+    replay, done = [], False
+    while not done:
+        replay.append(obs)
+        action, _ = first.predict(obs, deterministic=True)
+        obs, _, terminated, truncated, _ = env.step(action)
+        done = terminated or truncated
+    np.testing.assert_array_equal(labelled, np.stack(replay))
+    np.testing.assert_allclose(labels, teacher.action(labelled), atol=1e-6)
+    # They are not the teacher's own states from that seed: the data grew with the student's.
+    assert np.abs(labelled - teacher_states(teacher, env, config.episode_seed(1, 0))).max() > 0.05
+    sizes = [row["dataset_size"] for row in result.history]
+    assert sizes == [100, 150] and len(result.observations) == 150
+    np.testing.assert_array_equal(result.observations[100:], labelled)
+    assert result.history[1]["on_policy_action_mse"] > 0
+
+
+def test_beta_mixes_teacher_and_student_actions_per_step(tmp_path):
+    # beta0 = 1 keeps the teacher in charge: iteration 1 then follows the teacher's own trajectory exactly.
+    teacher = LinearTeacher()
+    env = make_env()
+    distill(teacher, env, FAST.replace(iterations=1, epochs=1, beta0=1.0), out_dir=tmp_path, progress=False)
+    with np.load(tmp_path / "iterations" / "001" / "data.npz") as stored:
+        np.testing.assert_array_equal(stored["observations"], teacher_states(teacher, env, FAST.episode_seed(1, 0)))
+    assert FAST.replace(beta0=0.5, beta_decay=0.5).beta(3) == 0.125 and FAST.beta(0) == 1.0
+
+
+def test_a_fresh_td3_load_acts_without_mbrl_gym(tmp_path):
+    result = distill(LinearTeacher(), make_env(), FAST.replace(iterations=0), out_dir=tmp_path, progress=False)
+    observations = result.observations[:20]
+    expected, _ = result.model.predict(observations, deterministic=True)
+    loaded = TD3.load(result.path)
+    np.testing.assert_array_equal(loaded.predict(observations, deterministic=True)[0], expected)
+    for obs in observations:  # one observation per call, as an env loop asks (its own matmul, so compared alone)
+        np.testing.assert_array_equal(
+            loaded.predict(obs, deterministic=True)[0], result.model.predict(obs, deterministic=True)[0]
+        )
+    # In a new process that imports only SB3: no planner, no mbrl_gym module behind the saved policy.
+    np.save(tmp_path / "obs.npy", observations)
+    code = (
+        "import sys, numpy as np; from stable_baselines3 import TD3; "
+        f"m = TD3.load({str(result.path)!r}); a = m.predict(np.load({str(tmp_path / 'obs.npy')!r}), "
+        "deterministic=True)[0]; "
+        "assert not any(k.startswith('mbrl_gym') for k in sys.modules); print(a.tolist())"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    np.testing.assert_array_equal(np.asarray(json.loads(out.stdout.strip().splitlines()[-1]), np.float32), expected)
+
+
+def test_resume_after_an_interrupted_iteration_matches_an_uninterrupted_run(tmp_path):
+    env = make_env()
+    whole = distill(LinearTeacher(), env, FAST, out_dir=tmp_path / "whole", progress=False)
+    # Killed in iteration 2 (steps 0-99: iteration 0, 100-149: iteration 1), after iterations 0 and 1 finished.
+    with pytest.raises(KeyboardInterrupt):
+        distill(FailingTeacher(fail_at=170), env, FAST, out_dir=tmp_path / "cut", progress=False)
+    progress = json.loads((tmp_path / "cut" / "progress.json").read_text())
+    assert [row["iteration"] for row in progress["iterations"]] == [0, 1]
+    assert not (tmp_path / "cut" / "iterations" / "002").exists()
+    teacher = LinearTeacher()
+    resumed = distill(teacher, env, FAST, out_dir=tmp_path / "cut", progress=False)
+    assert teacher.calls == 50  # only iteration 2 was collected again
+    for a, b in zip(actor_parameters(whole.model), actor_parameters(resumed.model), strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+    np.testing.assert_array_equal(whole.observations, resumed.observations)
+    assert [r["student_score"] for r in resumed.history] == [r["student_score"] for r in whole.history]
+    # A finished folder returns its student at once.
+    again = LinearTeacher()
+    distill(again, env, FAST, out_dir=tmp_path / "cut", progress=False)
+    assert again.calls == 0
+
+
+def test_a_rerun_with_another_config_is_refused(tmp_path):
+    env = make_env()
+    distill(LinearTeacher(), env, FAST.replace(iterations=0), out_dir=tmp_path, progress=False)
+    with pytest.raises(ValueError, match=r"config\.epochs: 40 -> 7"):
+        distill(LinearTeacher(), env, FAST.replace(iterations=0, epochs=7), out_dir=tmp_path, progress=False)
+
+
+def test_initial_data_replace_the_bc_episodes():
+    teacher = LinearTeacher()
+    env = make_env()
+    states = np.concatenate([teacher_states(teacher, env, seed) for seed in (50, 51)])
+    result = distill(teacher, env, FAST.replace(iterations=1), initial=(states, teacher.action(states)), progress=False)
+    assert teacher.calls == 50  # only the DAgger episode asked the teacher
+    assert [row["dataset_size"] for row in result.history] == [100, 150]
+    np.testing.assert_array_equal(result.observations[:100], states)
+    assert "teacher_score" not in result.summary
+
+
+def bad_initial_cases():
+    teacher = LinearTeacher()
+    states = teacher_states(teacher, make_env(), seed=3)
+    actions = teacher.action(states)
+    nan_actions = actions.copy()
+    nan_actions[7] = np.nan
+    return [
+        ((states[:, :4], actions), r"initial observations must have shape \[N, 5\]"),
+        ((states, actions[:-1]), r"50 observations but 49 actions"),
+        ((states, actions[:, 0]), r"initial actions must have shape \[N, 1\]"),
+        ((states, nan_actions), r"initial actions hold NaN or inf in 1 row\(s\), first row 7"),
+        ((states, actions + 5.0), r"outside the env's action bounds"),
+        ((states[:0], actions[:0]), r"holds no states"),
+    ]
+
+
+@pytest.mark.parametrize("initial, message", bad_initial_cases())
+def test_bad_initial_data_are_refused(initial, message):
+    with pytest.raises(ValueError, match=message):
+        distill(LinearTeacher(), make_env(), FAST, initial=initial, progress=False)
+
+
+class OutOfBounds(LinearTeacher):
+    def predict(self, obs, state=None, episode_start=None, deterministic=False):
+        return np.array([1.5], np.float32), state
+
+
+class NaNTeacher(LinearTeacher):
+    def predict(self, obs, state=None, episode_start=None, deterministic=False):
+        return np.array([np.nan], np.float32), state
+
+
+class TwoActions(LinearTeacher):
+    def predict(self, obs, state=None, episode_start=None, deterministic=False):
+        return np.zeros(2, np.float32), state
+
+
+@pytest.mark.parametrize(
+    "teacher, message",
+    [
+        (OutOfBounds(), r"outside the env's action bounds"),
+        (NaNTeacher(), r"non-finite action"),
+        (TwoActions(), r"shape \(2,\).*env's actions have shape \(1,\)"),
+    ],
+)
+def test_bad_teacher_actions_are_refused(teacher, message):
+    with pytest.raises(ValueError, match=message):
+        distill(teacher, make_env(), FAST, progress=False)
+
+
+@pytest.mark.parametrize(
+    "changes, message",
+    [
+        ({"beta0": 1.5}, r"DistillConfig\.beta0 must be in \[0, 1\]"),
+        ({"epochs": 0}, r"DistillConfig\.epochs must be >= 1"),
+        ({"hidden_sizes": (64, 0)}, r"DistillConfig\.hidden_sizes"),
+        ({"learning_rate": 0.0}, r"DistillConfig\.learning_rate must be > 0"),
+    ],
+)
+def test_bad_configs_name_the_field(changes, message):
+    with pytest.raises(ValueError, match=message):
+        FAST.replace(**changes)
+
+
+class SlowTeacher(LinearTeacher):
+    def predict(self, obs, state=None, episode_start=None, deterministic=False):
+        time.sleep(0.005)
+        return super().predict(obs, state, episode_start, deterministic)
+
+
+def test_time_predict_times_one_observation_per_call():
+    result = distill(LinearTeacher(), make_env(), FAST.replace(iterations=0, epochs=1), progress=False)
+    teacher = SlowTeacher()
+    timings = time_predict(result.model, teacher, result.observations[:11])
+    assert teacher.calls == 11 and teacher.starts == [0]
+    assert timings.calls == 10 and timings.teacher_s >= 0.005
+    assert timings.student_s < timings.teacher_s and timings.speedup == timings.teacher_s / timings.student_s
+    summary = distill(LinearTeacher(), make_env(), FAST.replace(iterations=0, timing_observations=5), progress=False)
+    assert summary.summary["predict_timings"]["calls"] == 5
+
+
+def test_an_mpc_teacher_is_reseeded_per_episode():
+    # CEM samples noise: without reseeding, the same episode labelled twice by one planner differs.
+    env = make_env(0.3)
+    config = planner_preset(
+        "cartpole-swingup", n_particles=16, horizon_s=0.3, point_dt=0.1, replan_interval_s=None, dynamics_dt=None
+    )
+    teacher = true_model_policy(env, config, seed=0)
+    schedule = FAST.replace(iterations=0, bc_episodes=1, epochs=1, eval_episodes=0)
+    first = distill(teacher, env, schedule, progress=False)
+    second = distill(teacher, env, schedule, progress=False)
+    np.testing.assert_array_equal(first.actions, second.actions)
+    assert np.ptp(first.actions) > 0.1  # the planner did act
