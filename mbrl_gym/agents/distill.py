@@ -624,22 +624,26 @@ def distill(
             summary = _summary(history, config)
             if folder is not None:
                 folder.write_json(SUMMARY_FILE, summary)
-        if "predict_timings" not in summary and config.timing_observations > 0:
+        # From the records, not the file: a kill between the last commit and its summary leaves the file behind.
+        timings = summary.get("predict_timings")
+        summary = _summary(history, config)
+        if timings is not None:  # measured by the run that finished (a rerun of a finished folder asks no teacher)
+            summary["predict_timings"] = timings
+        elif config.timing_observations > 0:
             last = datasets[-1]
             if "episode" in last:  # the last collected episode, from its first step: the teacher's warm start
                 last = {k: v[last["episode"] == last["episode"].max()] for k, v in last.items()}
             observations = last["observations"][: config.timing_observations + 1]
             if len(observations) >= 2:
                 summary["predict_timings"] = time_predict(model, teacher, observations).to_dict()
-            if folder is not None:
-                folder.write_json(SUMMARY_FILE, summary)
         path = None
         if folder is not None:
+            folder.write_json(SUMMARY_FILE, summary)
             path = folder.path(STUDENT_FILE)
             atomic_write_bytes(path, _model_bytes(model))
     observations = np.concatenate([d["observations"] for d in datasets])
     actions = np.concatenate([d["actions"] for d in datasets])
-    return DistillResult(model, observations, actions, history, summary or _summary(history, config), path)
+    return DistillResult(model, observations, actions, history, summary, path)
 
 
 def _iteration(

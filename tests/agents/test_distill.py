@@ -171,10 +171,13 @@ def test_resume_after_an_interrupted_iteration_matches_an_uninterrupted_run(tmp_
         torch.testing.assert_close(a, b, rtol=0, atol=0)
     np.testing.assert_array_equal(whole.observations, resumed.observations)
     assert [r["student_score"] for r in resumed.history] == [r["student_score"] for r in whole.history]
-    # A finished folder returns its student at once.
+    # A finished folder returns its student at once; a summary left behind by a kill is rewritten from the records.
+    (tmp_path / "cut" / "summary.json").write_text(json.dumps({"iterations": 2}))
     again = LinearTeacher()
     distill(again, env, FAST, out_dir=tmp_path / "cut", progress=False)
     assert again.calls == 0
+    summary = json.loads((tmp_path / "cut" / "summary.json").read_text())
+    assert summary["iterations"] == 3 and summary["student_score"] == [r["student_score"] for r in whole.history]
 
 
 def test_a_rerun_with_another_config_is_refused(tmp_path):
