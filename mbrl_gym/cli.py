@@ -266,6 +266,45 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
     return 1 if summary.failed else 0
 
 
+def _cmd_learn(args: argparse.Namespace) -> int:
+    from mbrl_gym.agents import AgentConfig, MPCAgent
+
+    fields = {
+        "initial_episodes": args.initial_episodes,
+        "episodes_per_round": args.episodes_per_round,
+        "updates_per_round": args.updates_per_round,
+        "control_dt": args.control_dt,
+        "time_limit_s": args.time_limit_s,
+    }
+    config = AgentConfig(task=args.task, seed=args.seed, **{k: v for k, v in fields.items() if v is not None})
+    if args.cold_start:
+        config = config.replace(warm_start=False)
+    if args.uncertainty_penalty is not None or args.n_particles is not None:
+        from mbrl_gym.planning.config import planner_preset
+
+        overrides = {"uncertainty_penalty": args.uncertainty_penalty, "n_particles": args.n_particles}
+        config = config.replace(
+            planner=planner_preset(args.task, **{k: v for k, v in overrides.items() if v is not None})
+        )
+    if args.optimism_rounds:
+        config = config.replace(uncertainty_penalty_by_round=(-abs(args.optimism),) * args.optimism_rounds)
+    _check_device(args.device)
+    out = _check_out(args.out or f"runs/learn/{args.task}-seed{args.seed}")
+    _threads(args)
+    agent = MPCAgent(args.task, config, out_dir=out, init_dataset=args.init_dataset, device=args.device, verbose=0)
+    agent.learn(args.timesteps, progress_bar=not args.no_progress)
+    print(f"{agent.spec.name}: score of each episode (dm_control reward, max 1000) after its environment steps")
+    steps = 0
+    for episode in agent.dataset_episodes():
+        if "source" in episode.metadata:
+            continue
+        steps += len(episode)
+        kind = "random" if episode.metadata["round"] == 0 else f"MPC, model of round {episode.metadata['round'] - 1}"
+        print(f"  {steps:7d} steps  {episode.metadata.get('task_score', float('nan')):7.1f}   ({kind})")
+    print(f"agent, data, models, scores.png and TensorBoard logs in {out}")
+    return 0
+
+
 def _cmd_report(args: argparse.Namespace) -> int:
     from mbrl_gym.experiments import write_report
 
@@ -380,6 +419,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dataset", action="append", metavar="TASK=PATH", help="use this collection for TASK")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_experiment)
+
+    p = sub.add_parser("learn", help="model-based control in the loop: MPC on a model retrained on its own data")
+    p.add_argument("--task", required=True, help="e.g. cartpole-swingup")
+    p.add_argument("--timesteps", type=int, required=True, help="environment steps in all (a rerun continues)")
+    p.add_argument("--init-dataset", help="start from this dataset (a collect folder, Minari id or path)")
+    p.add_argument("--initial-episodes", type=int, help="random episodes before the first model (default 1)")
+    p.add_argument("--episodes-per-round", type=int, help="MPC episodes between trainings (default 1)")
+    p.add_argument("--updates-per-round", type=int, help="gradient updates per training (default 4000)")
+    p.add_argument("--cold-start", action="store_true", help="train a fresh ensemble every round")
+    p.add_argument("--uncertainty-penalty", type=float, help="planner lambda: > 0 pessimistic, < 0 optimistic")
+    p.add_argument("--optimism", type=float, default=0.0, help="lambda magnitude of the optimistic first rounds")
+    p.add_argument("--optimism-rounds", type=int, default=0, help="MPC rounds planned with -|--optimism|")
+    p.add_argument("--n-particles", type=int, help="override the preset's particles")
+    p.add_argument("--control-dt", type=float, help="env control step in s (default: Table 1 replan interval)")
+    p.add_argument("--time-limit-s", type=float, help="episode length in s (default: dm_control's)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", default="cpu", help="torch device of the model: cpu, cuda, cuda:N or auto")
+    p.add_argument("--out", help="run folder (default runs/learn/<task>-seed<seed>); reruns resume")
+    p.add_argument("--threads", type=int, help=THREADS_HELP)
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_cmd_learn)
 
     p = sub.add_parser("report", help="tables and figures of an experiment's results folder")
     p.add_argument("results_dir", help="the folder `mbrl-gym experiment` wrote")

@@ -19,6 +19,7 @@ ends with the same data and model as one that never stopped.
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import shutil
@@ -202,6 +203,7 @@ class MPCAgent:
         self.model: DynamicsEnsemble | None = None
         self.num_timesteps = 0
         self.policy: MPCPolicy | None = None
+        self._random = UniformRandomPolicy(self.spec.action_low, self.spec.action_high, self.config.seed)
         self._last_obs: np.ndarray | None = None
         self._last_episode_starts = np.ones(1, dtype=bool)
         self._logger: Any = None
@@ -238,6 +240,10 @@ class MPCAgent:
         if total_timesteps < 0:
             raise ValueError(f"total_timesteps must be >= 0, got {total_timesteps}")
         callback = self._setup_learn(total_timesteps, callback, tb_log_name, progress_bar)
+        with self.folder.lock() if self.folder is not None else contextlib.nullcontext():
+            return self._learn(total_timesteps, callback, log_interval)
+
+    def _learn(self, total_timesteps: int, callback: Any, log_interval: int) -> MPCAgent:
         callback.on_training_start(locals(), globals())
         try:
             round_index = len(self.rounds)
@@ -261,11 +267,11 @@ class MPCAgent:
     ) -> tuple[np.ndarray, Any]:
         """MPC on the current model (SB3's signature; the planner is seeded, ``deterministic`` changes nothing).
 
-        Raises:
-            RuntimeError: the agent has no model yet (call ``learn`` first).
+        Before its first model the agent acts as in its first round, uniformly at random within the
+        bounds (as an SB3 algorithm acts with its untrained policy), so callbacks that evaluate early work.
         """
         if self.policy is None:
-            raise RuntimeError("the agent has no model yet: call learn() (or load a saved agent) before predict()")
+            return self._random.predict(observation, state, episode_start, deterministic)
         return self.policy.predict(observation, state, episode_start, deterministic)
 
     def get_env(self) -> Any:
@@ -442,7 +448,9 @@ class MPCAgent:
             [e.actions.astype(np.float32) for e in self.episodes],
             self.control_dt,
         )
-        block = max(1, round(config.validation_block_s / self.control_dt))
+        # Episodes shorter than validation_every blocks (short runs) get shorter blocks, so each still has one.
+        longest = max(len(e) for e in self.episodes)
+        block = max(1, min(round(config.validation_block_s / self.control_dt), longest // config.validation_every))
         train, test = data.holdout_blocks(block, config.validation_every)
         training = config.training.replace(seed=derive_seed(config.seed, _TRAINING_STREAM, round_index) % 2**31)
         warm = self.model if config.warm_start else None

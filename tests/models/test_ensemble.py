@@ -183,3 +183,21 @@ def test_low_precision_rollout_needs_no_grad():
     model, _ = make()
     with pytest.raises(ValueError, match="needs torch.no_grad"):
         model.rollout(torch.zeros(2, 2), torch.zeros(2, 3, 1), compute_dtype=torch.bfloat16)
+
+
+@pytest.mark.parametrize("kind", ["deterministic", "stochastic"])
+def test_refit_statistics_keeps_the_predictions_and_takes_the_new_statistics(kind):
+    torch.manual_seed(0)
+    model = DynamicsEnsemble(ModelConfig(kind=kind, hidden_sizes=(16, 16), n_members=3, dt=0.05), 3, 2)
+    obs, act = torch.randn(400, 3), torch.randn(400, 2)
+    model.fit_statistics(obs, act, obs + 0.05 * torch.randn(400, 3))
+    x, u = 4 * torch.randn(3, 50, 3), torch.randn(3, 50, 2)
+    before = model.step(x, u)
+    moved, moved_act = 3 * obs + 2, 0.5 * act - 1  # data of another scale and place
+    moved_next = moved + 0.2 * torch.randn(400, 3)
+    model.refit_statistics(moved, moved_act, moved_next)
+    torch.testing.assert_close(model.step(x, u), before, atol=2e-5, rtol=1e-5)
+    fresh = DynamicsEnsemble(model.config, 3, 2)
+    fresh.fit_statistics(moved, moved_act, moved_next)
+    for name, buffer in fresh.named_buffers():
+        torch.testing.assert_close(dict(model.named_buffers())[name], buffer)

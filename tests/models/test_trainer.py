@@ -205,3 +205,35 @@ def test_an_out_dir_that_is_a_file_is_refused(data, tmp_path):
     (tmp_path / "run").write_text("")
     with pytest.raises(ValueError, match="output folder .*run' is a file, not a folder"):
         train_model(train, test, MODEL, training(), out_dir=tmp_path / "run", progress=False)
+
+
+def test_warm_start_begins_where_the_previous_model_ended_and_never_ends_worse(data):
+    train, test = data
+    first = train_model(train, test, MODEL, training(n_updates=200, eval_every=50), progress=False)
+    # Half the data: new statistics, which refit_statistics absorbs without changing the predictions.
+    half = type(train)(train.observations[:4], train.actions[:4], train.dt)
+    trainer = Trainer(half, test, MODEL, training(n_updates=40, eval_every=20, seed=1), warm_start=first.model)
+    obs, act = test.windows(1)
+    x, u = obs[:, 0].expand(3, -1, -1), act[:, 0].expand(3, -1, -1)  # every member on every window
+    torch.testing.assert_close(trainer.model.step(x, u), first.model.step(x, u), atol=1e-5, rtol=1e-5)
+    baseline = evaluate_model(trainer.model, test, 0.2)["trajectory_mse"]  # normalised by the new statistics
+    result = trainer.fit(progress=False)
+    start = result.history[0]
+    assert start["update"] == 0 and "train_loss" not in start
+    assert start["trajectory_mse"] == pytest.approx(baseline, rel=1e-6)
+    assert result.best["trajectory_mse"] <= start["trajectory_mse"]
+    other = ModelConfig(hidden_sizes=(16,), n_members=3, dt=0.01)
+    with pytest.raises(ValueError, match="warm-start from a model of the same configuration"):
+        Trainer(train, test, other, training(), warm_start=first.model)
+
+
+def test_patience_stops_after_validations_without_improvement(data):
+    train, test = data
+    # A learning rate this small cannot beat a converged warm start: patience 2 stops two validations in.
+    first = train_model(train, test, MODEL, training(n_updates=300, eval_every=100), progress=False)
+    slow = training(n_updates=1000, eval_every=10, learning_rate=1e-9, patience=2)
+    result = Trainer(train, test, MODEL, slow, warm_start=first.model).fit(progress=False)
+    assert result.best_update == 0
+    assert [row["update"] for row in result.history] == [0, 10, 20]
+    with pytest.raises(ValueError, match="patience"):
+        training(patience=0)

@@ -1,0 +1,220 @@
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from mbrl_gym.agents import AgentConfig, MPCAgent
+from mbrl_gym.data import TransitionLogger, load_episodes
+from mbrl_gym.models import ModelConfig
+from mbrl_gym.planning import planner_preset
+
+TASK = "cartpole-swingup"
+
+
+def tiny(**overrides):
+    """Half-second episodes, a small ensemble and planner: a round takes about a second."""
+    base = dict(
+        task=TASK,
+        time_limit_s=0.5,
+        updates_per_round=40,
+        validation_block_s=0.1,
+        model=ModelConfig(hidden_sizes=(32, 32), n_members=2),
+        planner=planner_preset(TASK, n_particles=16, horizon_s=0.2),
+        seed=3,
+    )
+    return AgentConfig(**{**base, **overrides})
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    # Bit-identical reruns need the same matmul blocking: one thread here and in the killed subprocess.
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    out = tmp_path_factory.mktemp("agent") / "run"
+    agent = MPCAgent(TASK, tiny(), out_dir=out, verbose=0)
+    agent.learn(150)
+    return agent, out
+
+
+def same_episodes(a, b):
+    assert len(a) == len(b)
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(x.observations, y.observations)
+        np.testing.assert_array_equal(x.actions, y.actions)
+        np.testing.assert_array_equal(x.rewards, y.rewards)
+
+
+def same_weights(a, b):
+    for (name, x), (_, y) in zip(a.state_dict().items(), b.state_dict().items(), strict=True):
+        assert torch.equal(x, y), name
+
+
+def test_rounds_act_keep_and_retrain(trained):
+    agent, out = trained
+    # One random episode, then one MPC episode per round until 150 steps: 3 episodes of 50 steps.
+    assert [len(e) for e in agent.episodes] == [50, 50, 50]
+    assert [e.metadata["round"] for e in agent.episodes] == [0, 1, 2]
+    assert agent.num_timesteps == 150
+    assert [r["transitions"] for r in agent.rounds] == [50, 100, 150]
+    assert all(r["model_updates"] == 40 for r in agent.rounds)
+    assert agent.rounds[1]["replan_time_s"] and agent.rounds[1]["reward_discrepancy"]
+    # The kept data are what the simulator does: replaying the actions from the seed reproduces them.
+    env = gym.make("mbrl_gym/cartpole-swingup-v0", control_timestep=0.01, time_limit_s=0.5)
+    for episode in agent.episodes:
+        obs, _ = env.reset(seed=episode.seed)
+        np.testing.assert_allclose(obs, episode.observations[0], atol=1e-6)
+        for t, action in enumerate(episode.actions):
+            obs, reward, *_ = env.step(action)
+            np.testing.assert_allclose(obs, episode.observations[t + 1], atol=1e-5)
+            assert reward == pytest.approx(episode.rewards[t], abs=1e-6)
+    env.close()
+    # The run folder: a Minari dataset of every episode, each round's model, the plot, TensorBoard.
+    stored = load_episodes(out / "dataset" / f"mbrl_gym/{TASK}-mpc-agent-v0")
+    same_episodes(list(stored), agent.episodes)
+    assert (out / "rounds" / "round_002" / "model" / "model.pt").exists()
+    assert (out / "scores.png").stat().st_size > 0
+    assert list((out / "tensorboard").rglob("events.out.tfevents.*"))
+
+
+def test_predict_save_load_and_evaluate_policy(trained, tmp_path):
+    from stable_baselines3.common.evaluation import evaluate_policy
+
+    agent, out = trained
+    obs = agent.episodes[-1].observations[:3]
+    action, _ = agent.predict(obs[0], episode_start=np.ones(1, bool))
+    assert action.shape == (1,) and -1 <= float(action[0]) <= 1
+    path = agent.save(tmp_path / "agent")
+    assert path.suffix == ".zip"
+    loaded = MPCAgent.load(path)
+    same_weights(loaded.model, agent.model)
+    # A loaded agent plans from its own seed: two loads act alike.
+    runs = []
+    for fresh in (MPCAgent.load(path), MPCAgent.load(path)):
+        runs.append([fresh.predict(o, episode_start=np.array([i == 0]))[0] for i, o in enumerate(obs)])
+    np.testing.assert_array_equal(runs[0], runs[1])
+    from_folder = MPCAgent.load(out)
+    same_weights(from_folder.model, agent.model)
+    env = gym.make("mbrl_gym/cartpole-swingup-v0", control_timestep=0.01, time_limit_s=0.3)
+    mean, _ = evaluate_policy(loaded, env, n_eval_episodes=1)
+    assert np.isfinite(mean)
+    (tmp_path / "bad.zip").write_bytes(b"not a zip")
+    with pytest.raises(ValueError, match="is not a saved MPCAgent"):
+        MPCAgent.load(tmp_path / "bad.zip")
+
+
+def test_sb3_callbacks_see_every_step(tmp_path):
+    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback, EvalCallback
+
+    logger = TransitionLogger()
+    eval_env = gym.make("mbrl_gym/cartpole-swingup-v0", control_timestep=0.01, time_limit_s=0.2)
+    evaluation = EvalCallback(eval_env, eval_freq=30, n_eval_episodes=1, log_path=str(tmp_path), verbose=0)
+    checkpoints = CheckpointCallback(save_freq=60, save_path=str(tmp_path / "checkpoints"), name_prefix="agent")
+    agent = MPCAgent(TASK, tiny(), verbose=0)
+    agent.learn(150, callback=CallbackList([logger, evaluation, checkpoints]))
+    # The transition logger recorded exactly the agent's data.
+    recorded = logger.episodes()
+    same_episodes(recorded, agent.episodes)
+    # Every 30 steps: random actions at step 30 (no model yet), MPC with the latest model after.
+    np.testing.assert_array_equal(np.load(tmp_path / "evaluations.npz")["timesteps"], [30, 60, 90, 120, 150])
+    assert sorted(p.name for p in (tmp_path / "checkpoints").iterdir()) == ["agent_120_steps.zip", "agent_60_steps.zip"]
+
+    def stop_at_70(local_vars, global_vars):
+        return local_vars["self"].num_timesteps < 70
+
+    stopped = MPCAgent(TASK, tiny(), verbose=0)
+    stopped.learn(1000, callback=stop_at_70)
+    assert [len(e) for e in stopped.episodes] == [50]  # the interrupted second episode is not kept
+    assert stopped.num_timesteps == 50
+
+
+def test_a_rerun_continues_and_another_config_is_refused(trained, tmp_path):
+    agent, out = trained
+    again = MPCAgent(TASK, tiny(), out_dir=out, verbose=0)
+    assert again.num_timesteps == 150 and len(again.rounds) == 3
+    same_weights(again.model, agent.model)
+    again.learn(150)  # nothing left to do
+    assert len(again.episodes) == 3
+    with pytest.raises(ValueError, match=r"another config \(agent.seed: 3 -> 4\)"):
+        MPCAgent(TASK, tiny(seed=4), out_dir=out, verbose=0)
+
+
+def test_an_initial_dataset_replaces_the_random_episodes(trained, tmp_path):
+    agent, out = trained
+    started = MPCAgent(TASK, tiny(), init_dataset=out / "dataset" / f"mbrl_gym/{TASK}-mpc-agent-v0", verbose=0)
+    assert len(started.episodes) == 3 and started.num_timesteps == 0
+    started.learn(50)
+    assert [e.metadata["round"] for e in started.episodes] == [0, 0, 0, 1]
+    assert started.num_timesteps == 50
+
+
+def test_bad_inputs_are_named():
+    with pytest.raises(ValueError, match="unknown task"):
+        AgentConfig(task="cartpole-swingupp")
+    with pytest.raises(ValueError, match="the environment runs walker-walk"):
+        MPCAgent(gym.make("mbrl_gym/walker-walk-v0"), tiny())
+    with pytest.raises(ValueError, match="no data"):
+        MPCAgent(TASK, tiny(initial_episodes=0))
+    untrained = MPCAgent(TASK, tiny())  # acts at random, as its first round does
+    actions = np.stack([untrained.predict(np.zeros(5, np.float32))[0] for _ in range(200)])
+    assert actions.min() >= -1 and actions.max() <= 1 and actions.std() > 0.5
+    with pytest.raises(TypeError, match="mbrl_gym suite environment"):
+        MPCAgent(gym.make("Pendulum-v1"), tiny())
+    with pytest.raises(ValueError, match="not a whole multiple"):
+        MPCAgent(TASK, tiny(control_dt=0.03))
+
+
+@pytest.mark.slow
+def test_a_learn_process_killed_with_sigkill_resumes_to_the_same_data_and_model(tmp_path):
+    reference = MPCAgent(TASK, tiny(), out_dir=tmp_path / "reference", verbose=0)
+    reference.learn(200)
+    out = tmp_path / "killed"
+    code = (
+        "import sys, torch; torch.set_num_threads(1); from mbrl_gym.agents import MPCAgent; "
+        "from tests.agents.test_mpc_agent import tiny; "
+        f"MPCAgent('{TASK}', tiny(), out_dir=sys.argv[1], verbose=0).learn(200)"
+    )
+    args = [sys.executable, "-c", code, str(out)]
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": os.getcwd()}
+    process = subprocess.Popen(args, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 300
+    # Kill it once round 1's training has written a checkpoint: mid-training, with episodes 0-1 kept.
+    state = out / "rounds" / "round_001" / "model" / "training_state.pt"
+    while time.monotonic() < deadline and process.poll() is None and not state.exists():
+        time.sleep(0.01)
+    process.send_signal(signal.SIGKILL)
+    assert state.exists(), process.stderr.read().decode()[-2000:]
+    process.wait(timeout=30)
+    assert process.returncode == -signal.SIGKILL, process.stderr.read().decode()[-2000:]
+    resumed = MPCAgent(TASK, tiny(), out_dir=out, verbose=0)
+    resumed.learn(200)
+    same_episodes(resumed.episodes, reference.episodes)
+    same_weights(resumed.model, reference.model)
+    assert [r["model_trajectory_mse"] for r in resumed.rounds] == [r["model_trajectory_mse"] for r in reference.rounds]
+    assert json.loads((out / "agent_state.json").read_text())["num_timesteps"] == 200
+
+
+def test_learn_command(tmp_path, capsys):
+    from mbrl_gym.cli import main
+
+    out = tmp_path / "run"
+    args = ["learn", "--task", TASK, "--timesteps", "60", "--time-limit-s", "0.3", "--updates-per-round", "20"]
+    args += ["--n-particles", "8", "--out", str(out), "--no-progress", "--threads", "1"]
+    assert main(args) == 0
+    printed = capsys.readouterr().out
+    assert "30 steps" in printed and "(random)" in printed and "(MPC, model of round 0)" in printed
+    assert (out / "scores.png").exists()
+    assert main([*args[:-5], "--seed", "1", "--out", str(out), "--no-progress"]) == 2
+    assert "another config (agent.seed: 0 -> 1)" in capsys.readouterr().err
