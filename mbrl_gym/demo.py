@@ -1,14 +1,15 @@
-"""The whole pipeline on a small default: data -> model -> planning with it and with the simulator.
+"""The whole pipeline on a small default: offline data -> model -> MPC, then the model-based loop.
 
-``mbrl-gym demo`` (and ``make demo``) runs ``run_demo``: collect a small multi-snapshot SAC
-dataset on cartpole-swingup, train a small deterministic ensemble with the multi-step loss, plan
-with it and with the true model, and print a side-by-side table. Every stage writes into its own
-folder under ``out_dir`` and resumes there, so a second run only prints the table.
+``mbrl-gym demo`` (and ``make demo``) runs ``run_demo``: collect a small multi-snapshot SAC dataset on
+cartpole-swingup, plan with the true model for reference, then start an ``MPCAgent`` from the dataset: its
+first model (the offline pipeline's, trained on the SAC data alone) plans one episode, and every round after
+retrains it on its own MPC episodes, until the learned model's score reaches ``target_ratio`` of the true
+model's or ``max_rounds`` pass. Every stage writes into its own folder under ``out_dir`` and resumes there,
+so a second run only prints the table.
 """
 
 from __future__ import annotations
 
-import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,48 +24,62 @@ from mbrl_gym.common.versions import library_versions, machine_record
 from mbrl_gym.envs.task_spec import parse_task_name
 
 if TYPE_CHECKING:
+    from mbrl_gym.agents import MPCAgent
     from mbrl_gym.data import CollectResult
-    from mbrl_gym.models.trainer import FitResult
     from mbrl_gym.planning.config import PlannerConfig
 
 
 @dataclass(frozen=True)
 class DemoConfig(JsonConfig):
-    """Sizes of the demo's stages (defaults: 10-30 minutes on 2 CPU cores, docs/results.md).
+    """Sizes of the demo's stages (defaults: under 10 minutes on 2 idle CPU cores, docs/results.md).
 
     Attributes:
         task: the task.
         sac_timesteps: SAC training steps of the data-collecting agent.
         n_snapshots: agent snapshots rolled out into the dataset (the first acts almost at random).
         episodes_per_snapshot: recorded episodes per snapshot.
-        model_updates: gradient updates of the ensemble.
-        multi_step_horizon: H of the multi-step loss (None: Table 1's).
+        model_updates: gradient updates of each training (the first on the dataset, then one per round).
+        multi_step_horizon: H of the multi-step loss (None: the agent's default, Table 1's capped at 5).
         n_members: ensemble members.
-        eval_episodes: planned episodes per model.
+        n_particles: the planner's particles (Table 1's other settings); fewer than Table 1's 200 keep
+            each 10 s episode near a minute on 2 cores, for the learned and the true model alike.
+        max_rounds: most MPC episodes in the loop (the first plans with the offline model).
+        target_ratio: the loop stops once an episode scores this share of the true model's score.
         episode_s: length of the planned episodes, seconds (None: dm_control's).
         seed: seeds every stage.
     """
 
     task: str = "cartpole-swingup"
-    sac_timesteps: int = 20_000
+    sac_timesteps: int = 6000
     n_snapshots: int = 3
-    episodes_per_snapshot: int = 10
-    model_updates: int = 3000
+    episodes_per_snapshot: int = 4
+    model_updates: int = 1500
     multi_step_horizon: int | None = None
     n_members: int = 5
-    eval_episodes: int = 1
+    n_particles: int = 100
+    max_rounds: int = 6
+    target_ratio: float = 0.9
     episode_s: float | None = None
     seed: int = 0
 
     def _validate(self) -> None:
         parse_task_name(self.task)  # ValueError naming an unknown task
-        for name in ("sac_timesteps", "n_snapshots", "episodes_per_snapshot", "model_updates", "n_members"):
+        for name in (
+            "sac_timesteps",
+            "n_snapshots",
+            "episodes_per_snapshot",
+            "model_updates",
+            "n_members",
+            "max_rounds",
+        ):
             if getattr(self, name) < 1:
                 raise ValueError(f"DemoConfig.{name} must be >= 1, got {getattr(self, name)}")
-        if self.eval_episodes < 1:
-            raise ValueError(f"DemoConfig.eval_episodes must be >= 1, got {self.eval_episodes}")
+        if self.n_particles < 2:
+            raise ValueError(f"DemoConfig.n_particles must be >= 2, got {self.n_particles}")
         if self.multi_step_horizon is not None and self.multi_step_horizon < 1:
             raise ValueError(f"DemoConfig.multi_step_horizon must be >= 1 or None, got {self.multi_step_horizon}")
+        if not 0 < self.target_ratio <= 1.5:
+            raise ValueError(f"DemoConfig.target_ratio must be in (0, 1.5], got {self.target_ratio}")
         self._require_positive_seconds("episode_s")
         if self.seed < 0:
             raise ValueError(f"DemoConfig.seed must be >= 0, got {self.seed}")
@@ -79,6 +94,8 @@ class DemoConfig(JsonConfig):
             model_updates=30,
             multi_step_horizon=2,
             n_members=2,
+            n_particles=16,
+            max_rounds=2,
             episode_s=0.3,
         )
         return cls(**{**sizes, **overrides})
@@ -92,37 +109,38 @@ def run_demo(config: DemoConfig, out_dir: str | Path = "runs/demo", progress: bo
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_json(out / "demo_config.json", config.to_dict())
     timings: dict[str, float] = {}
-    planner = planner_preset(config.task)
+    planner = planner_preset(config.task, n_particles=config.n_particles)
 
     started = time.perf_counter()
-    print(f"[1/4] collecting a {config.n_snapshots}-snapshot SAC dataset ({config.sac_timesteps} training steps)")
+    print(f"[1/3] collecting a {config.n_snapshots}-snapshot SAC dataset ({config.sac_timesteps} training steps)")
     collected = _collect(config, planner, out / "data", progress)
     timings["collect_s"] = time.perf_counter() - started
 
     started = time.perf_counter()
-    print(f"[2/4] training a {config.n_members}-member deterministic ensemble ({config.model_updates} updates)")
-    fit = _train(config, out / "data", out / "model", progress)
-    timings["train_s"] = time.perf_counter() - started
-    # train_from_dataset wrote the open-loop check on held-out episodes next to the model.
-    shutil.copyfile(out / "model" / "open_loop.png", out / "open_loop.png")
+    print("[2/3] planning with the true model")
+    true = _evaluate(config, planner, TRUE_MODEL, out / "evaluate-true", progress)
+    timings["evaluate_true_s"] = time.perf_counter() - started
+    target = config.target_ratio * true["task_score"]["mean"]
 
-    results = {}
-    for step, (label, model) in enumerate((("learned", str(out / "model")), ("true", TRUE_MODEL)), start=3):
-        started = time.perf_counter()
-        print(f"[{step}/4] planning with the {label} model")
-        results[label] = _evaluate(config, planner, model, out / f"evaluate-{label}", progress)
-        timings[f"evaluate_{label}_s"] = time.perf_counter() - started
+    started = time.perf_counter()
+    print(
+        f"[3/3] a model-based agent from the dataset: its offline model plans one episode, then each round "
+        f"retrains on its own episodes, until {target:.1f} ({config.target_ratio:g}x the true model) or "
+        f"{config.max_rounds} episodes"
+    )
+    agent = _loop(config, planner, out, target, progress)
+    timings["loop_s"] = time.perf_counter() - started
 
-    best = fit.best
+    rounds = _round_rows(agent)
     summary = {
         "task": config.task,
         "dataset_snapshot_scores": [s["task_score"]["mean"] for s in collected.summary],
-        "model_trajectory_mse": best["trajectory_mse"],
-        "model_trajectory_s": best["trajectory_steps"] * fit.model.dt,
-        "model_best_update": fit.best_update,
-        "learned": results["learned"],
-        "true": results["true"],
-        "ratio_learned_to_true": results["learned"]["task_score"]["mean"] / results["true"]["task_score"]["mean"],
+        "true": true,
+        "rounds": rounds,
+        "offline_score": rounds[0]["task_score"],
+        "final_score": rounds[-1]["task_score"],
+        "ratio_offline_to_true": rounds[0]["task_score"] / true["task_score"]["mean"],
+        "ratio_learned_to_true": rounds[-1]["task_score"] / true["task_score"]["mean"],
         "timings_s": timings,
         # The scores are bit-for-bit those of another run only on the same versions, CPU kind and threads.
         "versions": library_versions(),
@@ -152,68 +170,107 @@ def _collect(config: DemoConfig, planner: PlannerConfig, out: Path, progress: bo
     return collect(collect_config, out, progress=progress, log=None)
 
 
-def _train(config: DemoConfig, dataset: Path, out: Path, progress: bool) -> FitResult:
-    """Stage 2: the deterministic ensemble with the multi-step loss."""
-    from mbrl_gym.models.fit import train_from_dataset
-
-    training: dict[str, Any] = {"n_updates": config.model_updates, "eval_every": max(1, config.model_updates // 6)}
-    if config.multi_step_horizon is not None:
-        training["multi_step_horizon"] = config.multi_step_horizon
-    return train_from_dataset(
-        str(dataset),
-        "deterministic",
-        out,
-        model_overrides={"n_members": config.n_members},
-        training_overrides={**training, "seed": config.seed},
-        progress=progress,
-    )
-
-
 def _evaluate(config: DemoConfig, planner: PlannerConfig, model: str, out: Path, progress: bool) -> dict[str, Any]:
-    """Stages 3 and 4: planned episodes with ``model`` (a model folder or ``TRUE_MODEL``)."""
+    """Stage 2: planned episodes with ``model`` (``TRUE_MODEL`` here)."""
     from mbrl_gym.evaluation.runner import EvaluationConfig, evaluate
 
     evaluation = EvaluationConfig(
-        task=config.task,
-        model=model,
-        episodes=config.eval_episodes,
-        seed=config.seed,
-        time_limit_s=config.episode_s,
+        task=config.task, model=model, episodes=1, seed=config.seed, time_limit_s=config.episode_s
     )
     return evaluate(evaluation, planner, out, progress=progress)
 
 
+def _loop(config: DemoConfig, planner: PlannerConfig, out: Path, target: float, progress: bool) -> MPCAgent:
+    """Stage 3: the agent, one MPC episode per round, until an episode reaches ``target`` or the rounds end."""
+    from mbrl_gym.agents import AgentConfig, MPCAgent
+
+    agent_config = AgentConfig(
+        task=config.task,
+        updates_per_round=config.model_updates,
+        planner=planner,
+        time_limit_s=config.episode_s,
+        seed=config.seed,
+    )
+    if config.multi_step_horizon is not None or config.n_members != 5:
+        resolved = agent_config.resolved()
+        assert resolved.training is not None and resolved.model is not None
+        horizon = config.multi_step_horizon or resolved.training.multi_step_horizon
+        agent_config = agent_config.replace(
+            model=resolved.model.replace(n_members=config.n_members),
+            training=resolved.training.replace(multi_step_horizon=horizon),
+        )
+    agent = MPCAgent(
+        config.task, agent_config, out_dir=out / "agent", init_dataset=out / "data", verbose=0, progress=progress
+    )
+    while True:
+        acted = [e for e in agent.episodes if "source" not in e.metadata]
+        if acted:
+            score = acted[-1].metadata["task_score"]
+            print(
+                f"  episode {len(acted)}: {score:7.1f}  (model trained on the dataset + {len(acted) - 1} own episodes)"
+            )
+        if (acted and acted[-1].metadata["task_score"] >= target) or len(acted) >= config.max_rounds:
+            return agent
+        agent.learn(agent.num_timesteps + 1)  # one more round: an episode with the current model, then retrain
+
+
+def _round_rows(agent: MPCAgent) -> list[dict[str, Any]]:
+    """Per MPC episode of the loop: its score, replan time and the model it planned with."""
+    rows = []
+    for index, episode in enumerate(e for e in agent.episodes if "source" not in e.metadata):
+        model_round = episode.metadata["round"] - 1
+        rows.append(
+            {
+                "episode": index + 1,
+                "task_score": episode.metadata["task_score"],
+                "replan_time_s": episode.metadata.get("replan_time_s"),
+                "model_trajectory_mse": agent.rounds[model_round]["model_trajectory_mse"],
+                "own_episodes_trained_on": index,
+            }
+        )
+    return rows
+
+
 def format_table(summary: dict[str, Any], config: DemoConfig) -> str:
     length = f"{config.episode_s:g} s" if config.episode_s else "full-length"
-    learned, true = summary["learned"], summary["true"]
+    true = summary["true"]
     rows = [
         f"{summary['task']}, {length} episodes, normalised score (dm_control reward, max 1000):",
         *(
-            f"  dataset snapshot {i}        {score:7.1f}   (SAC policy)"
+            f"  dataset snapshot {i}              {score:7.1f}   (SAC policy)"
             for i, score in enumerate(summary["dataset_snapshot_scores"])
         ),
-        f"  CEM-MPC, learned model    {learned['task_score']['mean']:7.1f}   "
-        f"({1000 * learned['replan_time_s_median']:.0f} ms per replan; {summary['model_trajectory_s']:g} s "
-        f"trajectory MSE {summary['model_trajectory_mse']:.4f})",
-        f"  CEM-MPC, true model       {true['task_score']['mean']:7.1f}   "
+        f"  CEM-MPC, true model             {true['task_score']['mean']:7.1f}   "
         f"({1000 * true['replan_time_s_median']:.0f} ms per replan)",
-        f"  learned / true            {summary['ratio_learned_to_true']:7.2f}",
     ]
+    for row in summary["rounds"]:
+        own = row["own_episodes_trained_on"]
+        label = "offline model (dataset only)" if own == 0 else f"loop, + {own} own episode{'s' if own > 1 else ''}"
+        rows.append(
+            f"  CEM-MPC, {label:<22} {row['task_score']:7.1f}   ({1000 * (row['replan_time_s'] or 0):.0f} ms per "
+            f"replan; 0.5 s trajectory MSE {row['model_trajectory_mse']:.4f})"
+        )
+    rows.append(
+        f"  learned / true: offline {summary['ratio_offline_to_true']:.2f}, after the loop "
+        f"{summary['ratio_learned_to_true']:.2f}"
+    )
     return "\n".join(rows)
 
 
 def _plot_scores(summary: dict[str, Any], path: Path) -> None:
     plt = pyplot()
 
-    names = [f"snapshot {i}" for i in range(len(summary["dataset_snapshot_scores"]))] + ["MPC learned", "MPC true"]
-    values = [*summary["dataset_snapshot_scores"], summary["learned"]["task_score"]["mean"]]
-    values.append(summary["true"]["task_score"]["mean"])
-    colors = ["0.6"] * len(summary["dataset_snapshot_scores"]) + ["tab:blue", "tab:green"]
-    fig, ax = plt.subplots(figsize=(6, 3.2))
+    snapshots = summary["dataset_snapshot_scores"]
+    names = [f"snapshot {i}" for i in range(len(snapshots))] + [f"MPC ep {r['episode']}" for r in summary["rounds"]]
+    values = [*snapshots, *(r["task_score"] for r in summary["rounds"])]
+    colors = ["0.6"] * len(snapshots) + ["tab:blue"] * len(summary["rounds"])
+    fig, ax = plt.subplots(figsize=(7, 3.4))
     ax.bar(np.arange(len(values)), values, color=colors)
-    ax.set_xticks(np.arange(len(values)), names, rotation=20)
+    ax.axhline(summary["true"]["task_score"]["mean"], color="tab:green", label="MPC, true model")
+    ax.set_xticks(np.arange(len(values)), names, rotation=30)
     ax.set_ylabel("normalised score")
     ax.set_ylim(0, 1000)
-    ax.set_title(f"{summary['task']}: dataset policies vs planning")
+    ax.set_title(f"{summary['task']}: dataset policies, then the learned-model MPC in the loop")
+    ax.legend(loc="upper left")
     fig.tight_layout()
     save_figure(fig, path)

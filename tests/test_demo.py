@@ -1,22 +1,35 @@
 import json
 
-from mbrl_gym.demo import DemoConfig, run_demo
+from mbrl_gym.demo import DemoConfig, format_table, run_demo
 
 
 def test_quick_demo_runs_the_whole_pipeline_and_resumes(tmp_path, capsys):
     out = tmp_path / "demo"
-    summary = run_demo(DemoConfig.quick(), out, progress=False)
-    for name in ["summary.json", "scores.png", "open_loop.png", "model/model.pt", "evaluate-true/summary.json"]:
+    config = DemoConfig.quick(target_ratio=1.5)  # unreachable: the loop runs all its rounds
+    summary = run_demo(config, out, progress=False)
+    for name in ["summary.json", "scores.png", "evaluate-true/summary.json", "agent/scores.png"]:
         assert (out / name).exists(), name
-    learned = json.loads((out / "evaluate-learned" / "summary.json").read_text())
     true = json.loads((out / "evaluate-true" / "summary.json").read_text())
-    assert learned["model"].endswith("model") and true["model"] == "true"
-    assert summary["ratio_learned_to_true"] == learned["task_score"]["mean"] / true["task_score"]["mean"]
+    assert true["model"] == "true"
+    # The agent started from the dataset's episodes, then planned one episode per round.
+    agent_state = json.loads((out / "agent" / "agent_state.json").read_text())
+    assert [r["round"] for r in agent_state["rounds"]] == [0, 1, 2]
+    assert len(summary["rounds"]) == config.max_rounds == 2
+    episode_files = sorted((out / "agent" / "episodes").glob("*.npz"))
+    assert len(episode_files) == 2 * 2 + 2  # 2 snapshots x 2 episodes of SAC data, then 2 MPC episodes
+    assert summary["ratio_learned_to_true"] == summary["rounds"][-1]["task_score"] / true["task_score"]["mean"]
     assert len(summary["dataset_snapshot_scores"]) == 2
     table = capsys.readouterr().out
-    assert "CEM-MPC, learned model" in table and f"{true['task_score']['mean']:7.1f}" in table
+    assert "offline model (dataset only)" in table and "loop, + 1 own episode" in table
+    assert f"{true['task_score']['mean']:7.1f}" in table
     # A second run finds every stage done: same numbers, nothing retrained or replanned.
-    stamps = {p: p.stat().st_mtime_ns for p in [out / "model" / "model.pt", out / "evaluate-true" / "episodes.jsonl"]}
-    again = run_demo(DemoConfig.quick(), out, progress=False)
-    assert again["learned"] == summary["learned"] and again["true"] == summary["true"]
+    stamps = {p: p.stat().st_mtime_ns for p in [*episode_files, out / "evaluate-true" / "episodes.jsonl"]}
+    again = run_demo(config, out, progress=False)
+    assert again["rounds"] == summary["rounds"] and again["true"] == summary["true"]
     assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
+    assert format_table(again, config) in capsys.readouterr().out
+
+
+def test_the_loop_stops_once_the_target_is_reached(tmp_path):
+    summary = run_demo(DemoConfig.quick(target_ratio=1e-9, max_rounds=3), tmp_path / "demo", progress=False)
+    assert len(summary["rounds"]) == 1  # the offline model's episode already scores above ~0

@@ -117,9 +117,14 @@ class AgentConfig(JsonConfig):
         if self.seed < 0:
             raise ValueError(f"AgentConfig.seed must be >= 0, got {self.seed}")
 
-    def resolved(self) -> AgentConfig:
-        """This config with the model, training and planner filled in from the task's presets."""
+    def resolved(self, control_dt: float | None = None) -> AgentConfig:
+        """This config with the model, training and planner filled in from the task's presets; a task
+        without a Table 1 model steps its model at the environment's ``control_dt`` (where given)."""
+        from mbrl_gym.models.config import MODEL_PRESETS
+
         model, training = model_preset(self.task, "deterministic")
+        if get_task_spec(self.task).name not in MODEL_PRESETS and control_dt is not None:
+            model = model.replace(dt=control_dt)
         if self.training is None:
             training = training.replace(multi_step_horizon=min(training.multi_step_horizon, 5), eval_every=500)
         return self.replace(
@@ -190,8 +195,8 @@ class MPCAgent:
             raise ValueError(f"{self.spec.name} has no batched reward, so an agent cannot plan on it")
         if config.initial_episodes == 0 and init_dataset is None:
             raise ValueError("AgentConfig.initial_episodes is 0 and no init_dataset is given: the agent has no data")
-        self.config = config.resolved()
         self.control_dt = float(base.control_dt)
+        self.config = config.resolved(self.control_dt)
         self._check_steps()
         self.device = torch.device(device)
         self.verbose, self.progress = verbose, progress
