@@ -83,6 +83,7 @@ nav:
       - Models: models.md
       - Planning: planning.md
       - Evaluation: evaluation.md
+      - Agents: agents.md
       - Wrappers: wrappers.md
   - Guides:
       - Examples: examples.md
