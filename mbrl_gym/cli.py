@@ -117,6 +117,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
             "n_particles": args.n_particles,
             "n_iterations": args.n_iterations,
             "precision": args.precision,
+            "uncertainty_penalty": args.uncertainty_penalty,
         }.items()
         if v is not None
     }
@@ -336,6 +337,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--n-particles", type=int, help="override the preset's particles")
     p.add_argument("--n-iterations", type=int, help="override the preset's CEM iterations")
     p.add_argument("--precision", choices=["fp32", "bf16"], help="learned model's dtype in rollouts (default fp32)")
+    p.add_argument("--uncertainty-penalty", type=float, help="lambda: members' mean return - lambda x their spread")
     p.add_argument("--threads", type=int, help=THREADS_HELP)
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_evaluate)
