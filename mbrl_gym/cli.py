@@ -6,6 +6,7 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
+from typing import Any
 
 THREADS_HELP = "the cores this job may use (torch, OpenMP and MuJoCo threads); default: the thread policy"
 
@@ -306,6 +307,42 @@ def _cmd_learn(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_distill(args: argparse.Namespace) -> int:
+    import gymnasium as gym
+
+    from mbrl_gym.agents import MPCAgent
+    from mbrl_gym.agents.distill import DistillConfig, distill
+
+    fields = {
+        "iterations": args.iterations,
+        "bc_episodes": args.bc_episodes,
+        "episodes_per_iteration": args.episodes_per_iteration,
+        "eval_episodes": args.eval_episodes,
+    }
+    config = DistillConfig(seed=args.seed, **{k: v for k, v in fields.items() if v is not None})
+    out = _check_out(args.out)
+    _threads(args)
+    agent = MPCAgent.load(args.agent, verbose=0)
+    assert agent.policy is not None  # a loaded agent has its model
+    kwargs: dict[str, Any] = {"control_timestep": agent.control_dt}
+    if agent.config.time_limit_s is not None:
+        kwargs["time_limit_s"] = agent.config.time_limit_s
+    env = gym.make(agent.spec.env_id, **kwargs)
+    try:
+        result = distill(agent.policy, env, config, out_dir=out, progress=not args.no_progress)
+    finally:
+        env.close()
+    summary = result.summary
+    scores = ", ".join(f"{s:.1f}" for s in summary["student_score"])
+    print(f"{agent.spec.name}: the student's score after each fit: {scores}")
+    if "teacher_score" in summary:
+        print(f"the teacher (the agent's MPC) scored {summary['teacher_score']:.1f}")
+    if "predict_timings" in summary:
+        print(f"predict: {summary['predict_timings']['speedup']:.0f}x faster than the planner's")
+    print(f"student (stable_baselines3.TD3.load) in {result.path}; records in {out}")
+    return 0
+
+
 def _cmd_report(args: argparse.Namespace) -> int:
     from mbrl_gym.experiments import write_report
 
@@ -442,6 +479,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, help=THREADS_HELP)
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_learn)
+
+    p = sub.add_parser("distill", help="distil an agent's MPC into a fast SB3 policy (behaviour cloning + DAgger)")
+    p.add_argument("--agent", required=True, help="a saved MPCAgent (.zip) or an agent's run folder")
+    p.add_argument("--out", required=True, help="run folder; reruns resume, another config is refused")
+    p.add_argument("--iterations", type=int, help="DAgger iterations after the first fit (default 4)")
+    p.add_argument("--bc-episodes", type=int, help="teacher episodes labelled for the first fit (default 2)")
+    p.add_argument("--episodes-per-iteration", type=int, help="episodes labelled per DAgger iteration (default 1)")
+    p.add_argument("--eval-episodes", type=int, help="student episodes scored after each fit (default 2)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, help=THREADS_HELP)
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_cmd_distill)
 
     p = sub.add_parser("report", help="tables and figures of an experiment's results folder")
     p.add_argument("results_dir", help="the folder `mbrl-gym experiment` wrote")

@@ -218,3 +218,19 @@ def test_learn_command(tmp_path, capsys):
     assert (out / "scores.png").exists()
     assert main([*args[:-5], "--seed", "1", "--out", str(out), "--no-progress"]) == 2
     assert "another config (agent.seed: 0 -> 1)" in capsys.readouterr().err
+
+
+def test_distill_command_distils_the_agents_planner(trained, tmp_path, capsys):
+    from stable_baselines3 import TD3
+
+    from mbrl_gym.cli import main
+
+    _, out = trained
+    args = ["distill", "--agent", str(out), "--out", str(tmp_path / "student"), "--iterations", "1"]
+    args += ["--bc-episodes", "1", "--eval-episodes", "1", "--no-progress", "--threads", "1"]
+    assert main(args) == 0
+    printed = capsys.readouterr().out
+    assert "the student's score after each fit" in printed and "faster than the planner's" in printed
+    student = TD3.load(tmp_path / "student" / "student.zip")  # SB3 alone loads it and acts
+    action, _ = student.predict(np.zeros(5, np.float32), deterministic=True)
+    assert action.shape == (1,) and -1 <= float(action[0]) <= 1
