@@ -2,8 +2,8 @@
 
 What is reproducible (docs/results.md): every stage is seeded, so on the same package versions, the same kind
 of CPU and the same thread count the dataset, the model's weights and every score repeat exactly. This runs the
-quick demo (collection -> training -> planning with both models) twice, each in its own interpreter, and
-compares everything it wrote that is not a timing.
+quick demo (collection -> true-model planning -> the agent's trainings and MPC episodes) twice, each in its
+own interpreter, and compares everything it wrote that is not a timing.
 """
 
 import json
@@ -66,9 +66,12 @@ def test_the_quick_demo_repeats_bit_for_bit_in_two_fresh_processes(tmp_path):
     for key, value in data_a.items():
         np.testing.assert_array_equal(value, data_b[key], err_msg=key)
 
-    weights_a = torch.load(tmp_path / "a" / "model" / "model.pt", map_location="cpu", weights_only=False)
-    weights_b = torch.load(tmp_path / "b" / "model" / "model.pt", map_location="cpu", weights_only=False)
-    state_a, state_b = weights_a["state_dict"], weights_b["state_dict"]
-    assert state_a.keys() == state_b.keys()
-    for name, tensor in state_a.items():
-        assert torch.equal(tensor, state_b[name]), name
+    models_a = sorted((tmp_path / "a" / "agent" / "rounds").rglob("model.pt"))
+    assert len(models_a) == len(first["rounds"]) + 1  # the offline model, then one per round of the loop
+    for path in models_a:
+        weights_a = torch.load(path, map_location="cpu", weights_only=False)["state_dict"]
+        other = tmp_path / "b" / path.relative_to(tmp_path / "a")
+        weights_b = torch.load(other, map_location="cpu", weights_only=False)["state_dict"]
+        assert weights_a.keys() == weights_b.keys()
+        for name, tensor in weights_a.items():
+            assert torch.equal(tensor, weights_b[name]), f"{path}: {name}"
