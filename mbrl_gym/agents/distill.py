@@ -28,7 +28,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal
 
 import gymnasium as gym
 import numpy as np
@@ -97,6 +97,10 @@ class DistillConfig(JsonConfig):
             teacher in them, so they cost only simulation).
         eval_seed: reset seed of the first evaluation episode (then ``eval_seed + 1``, ...), the same at
             every iteration so the scores compare.
+        keep: which iteration's student ``distill`` returns and saves as ``student.zip``: ``"best"``, the highest
+            ``student_score`` (the later of equals), as DAgger's guarantee is for the best policy of the
+            sequence, not the last (cartpole's students swing between iterations by hundreds of points);
+            ``"last"``, the last. Training always continues from the last. Without ``eval_episodes``: the last.
         timing_observations: observations (the last collected episode's first ones) on which the student's
             and the teacher's ``predict`` are timed at the end; 0 skips the timing.
         seed: seeds the student's initial weights, its minibatches, the beta coin flips, the collection
@@ -116,6 +120,7 @@ class DistillConfig(JsonConfig):
     eval_episodes: int = 2
     eval_seed: int = 10_000
     timing_observations: int = 100
+    keep: Literal["best", "last"] = "best"
     seed: int = 0
 
     def _validate(self) -> None:
@@ -185,6 +190,7 @@ class DistillResult:
             ``student_score``, ``on_policy_action_mse``, ...).
         summary: ``summary.json``'s content (scores per iteration, teacher score, predict timings).
         path: the saved student (``student.zip`` in ``out_dir``), None without ``out_dir``.
+        iteration: the iteration ``model`` comes from (``DistillConfig.keep``).
     """
 
     model: TD3
@@ -193,6 +199,7 @@ class DistillResult:
     history: list[dict[str, Any]] = field(default_factory=list)
     summary: dict[str, Any] = field(default_factory=dict)
     path: Path | None = None
+    iteration: int = -1
 
 
 # -- the student ------------------------------------------------------------------------------------------
@@ -616,14 +623,27 @@ def distill(
             if steps is not None:
                 finished = sum(len(d["observations"]) for d in datasets[1 if initial_data is not None else 0 :])
                 bar.update(finished)
+        actor_states: dict[int, dict[str, torch.Tensor]] = {}
         for iteration in range(len(history), config.iterations + 1):
             row = _iteration(iteration, teacher, env, config, student, initial_data, datasets, history, writer, bar)
             history.append(row)
+            actor_states[iteration] = {k: v.detach().clone() for k, v in model.actor.state_dict().items()}
             if folder is not None:
                 _commit(folder, iteration, datasets[-1], student, history)
             summary = _summary(history, config)
             if folder is not None:
                 folder.write_json(SUMMARY_FILE, summary)
+        selected = _selected(history, config)
+        if selected != len(history) - 1:  # an earlier iteration's student is returned
+            if selected not in actor_states:  # finished before a resume: its saved student
+                assert folder is not None
+                from stable_baselines3 import TD3
+
+                saved = TD3.load(_iteration_dir(folder, selected) / STUDENT_FILE, device="cpu")
+                actor_states[selected] = saved.actor.state_dict()
+            model = build_student(env, config.hidden_sizes, config.seed)
+            model.actor.load_state_dict(actor_states[selected])
+            model.actor_target.load_state_dict(actor_states[selected])
         # From the records, not the file: a kill between the last commit and its summary leaves the file behind.
         timings = summary.get("predict_timings")
         summary = _summary(history, config)
@@ -643,7 +663,7 @@ def distill(
             atomic_write_bytes(path, _model_bytes(model))
     observations = np.concatenate([d["observations"] for d in datasets])
     actions = np.concatenate([d["actions"] for d in datasets])
-    return DistillResult(model, observations, actions, history, summary, path)
+    return DistillResult(model, observations, actions, history, summary, path, selected)
 
 
 def _iteration(
@@ -740,6 +760,14 @@ def _resume(
     return list(done)
 
 
+def _selected(history: list[dict[str, Any]], config: DistillConfig) -> int:
+    """The iteration whose student is returned: the best-scoring (the later of equals) or the last."""
+    if config.keep == "last" or config.eval_episodes == 0:
+        return len(history) - 1
+    scores = [row["student_score"] for row in history]
+    return max(range(len(scores)), key=lambda i: (scores[i], i))
+
+
 def _summary(history: list[dict[str, Any]], config: DistillConfig) -> dict[str, Any]:
     summary: dict[str, Any] = {
         "iterations": len(history),
@@ -750,6 +778,10 @@ def _summary(history: list[dict[str, Any]], config: DistillConfig) -> dict[str, 
         "bc_loss": [row["bc_loss"] for row in history],
         "on_policy_action_mse": [row.get("on_policy_action_mse") for row in history],
     }
+    if history:
+        selected = _selected(history, config)
+        summary["selected_iteration"] = selected
+        summary["selected_student_score"] = history[selected]["student_score"]
     # Iteration 0's collected episodes (where it collected) are the teacher acting alone: its score, for free.
     if history and history[0]["collected_scores"]:
         summary["teacher_scores"] = history[0]["collected_scores"]

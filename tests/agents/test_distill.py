@@ -291,3 +291,30 @@ def test_an_mpc_teacher_is_reseeded_per_episode():
     second = distill(teacher, env, schedule, progress=False)
     np.testing.assert_array_equal(first.actions, second.actions)
     assert np.ptp(first.actions) > 0.1  # the planner did act
+
+
+def test_the_best_scoring_iteration_is_returned_and_saved(tmp_path, monkeypatch):
+    import mbrl_gym.agents.distill as module
+
+    # Scores that fall with each iteration (the student's episodes are too short to rank students here).
+    evaluated = []
+    monkeypatch.setattr(
+        module, "_evaluate", lambda student, env, config: evaluated.append(1) or [10.0 - len(evaluated)]
+    )
+    result = distill(LinearTeacher(), make_env(), FAST, out_dir=tmp_path / "best", progress=False)
+    assert result.iteration == 0 and result.summary["selected_iteration"] == 0
+    first = TD3.load(tmp_path / "best" / "iterations" / "000" / "student.zip")
+    last = TD3.load(tmp_path / "best" / "iterations" / "002" / "student.zip")
+    for name, folder in (("returned", result.model), ("saved", TD3.load(result.path))):
+        for a, b in zip(actor_parameters(folder), actor_parameters(first), strict=True):
+            torch.testing.assert_close(a, b, rtol=0, atol=0, msg=name)
+    assert any(not torch.equal(a, b) for a, b in zip(actor_parameters(first), actor_parameters(last), strict=True))
+    # A rerun of the finished folder takes the selected student from its file.
+    again = distill(LinearTeacher(), make_env(), FAST, out_dir=tmp_path / "best", progress=False)
+    for a, b in zip(actor_parameters(again.model), actor_parameters(first), strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+    evaluated.clear()
+    kept_last = distill(LinearTeacher(), make_env(), FAST.replace(keep="last"), progress=False)
+    assert kept_last.iteration == 2
+    for a, b in zip(actor_parameters(kept_last.model), actor_parameters(last), strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
