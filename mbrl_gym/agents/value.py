@@ -12,8 +12,8 @@ refresh instead of a planner run per state. lambda rather than TD(0): at a 0.01 
 horizon 1 / (1 - gamma) is ~100 steps, and a TD(0) target moves what is known one step per refresh, where
 lambda-returns move it ~1 / (1 - gamma lambda) steps, so far fewer refreshes reach the fixed point. The
 value so learnt is that of the policy that collected the data (in the agent's loop: the MPC itself), a
-lower bound on what the planner can reach from a state, which is what a terminal value needs to rank
-the ends of plans.
+lower bound on the optimal value; it ranks the ends of plans well where that policy was good (on cartpole
+with a SAC collection: a 0.5 s plan with V outscored the 1.25 s plan without, ``examples/terminal_value_cartpole.py``).
 
 An episode cut by a time limit (truncated) bootstraps from the value of its last observation; only a
 terminated one (``terminated=``) ends with zero value. Each member keeps its own targets from its own
@@ -71,24 +71,26 @@ class ValueConfig(JsonConfig):
     """The value ensemble and how it is fitted.
 
     Attributes:
-        hidden_sizes: widths of each member's hidden layers. (128, 128), the cartpole dynamics model's
-            size: a swing-up value is sharp around the upright pole, which 64-wide layers blur.
-        activation: ``"silu"``, ``"relu"`` or ``"elu"`` (silu: a smooth V, so small changes of the plan's
-            end state change its value smoothly, which the sampling-based planner ranks well).
-        n_members: value members E_v (5: enough for a spread to be pessimistic against, cheap next to
-            the dynamics rollout it terminates).
-        discount: gamma per model step, in (0, 1). 0.99 at a 0.01 s step looks ~1 s ahead, beyond a 0.5 s
+        hidden_sizes: widths of each member's hidden layers: (128, 128), the width of the cartpole
+            dynamics model (not tuned further; it met issue 13's bar, see below).
+        activation: ``"silu"``, ``"relu"`` or ``"elu"`` (silu: a smooth V, so that nearby plan ends get
+            nearby values and the planner's ranking does not hinge on kinks of the network).
+        n_members: value members E_v (5: a spread to be pessimistic against). On cartpole the value
+            adds ~13 ms to a 0.5 s replan (median 72 against 59 ms without it, 1 thread, loaded machine).
+        discount: gamma per model step, in (0, 1). 0.99 at a 0.01 s step looks ~1 s ahead, twice a 0.5 s
             plan; the planner must use the same (``planner_config_for``).
         td_lambda: lambda of the TD(lambda) targets, in [0, 1] (0: TD(0); 1: Monte-Carlo returns that
-            bootstrap only at a truncated end). 0.95 moves information ~17 steps per refresh at gamma 0.99
-            and keeps the targets' variance below the Monte-Carlo returns'.
+            bootstrap only at a truncated end). 0.95 moves information ~17 steps per refresh at gamma 0.99,
+            with less variance than the Monte-Carlo returns.
         learning_rate: Adam's step size (1e-3 on standardised targets: the targets move every refresh,
             so a fast fit between refreshes matters more than the last digit).
         batch_size: transitions per member per update, drawn with replacement.
-        n_updates: gradient updates in total (5000: 10 refreshes of 500, measured to settle the TD error
-            on 400 cartpole episodes; a warm start needs fewer).
+        n_updates: gradient updates in total. 5000 (10 refreshes): on the 500 episodes of the cartpole
+            SAC collection (500k transitions, 120 s on one thread) the TD error stops falling after ~3000
+            (rms 0.39 -> 0.19) while V's range still widens slowly; that value met issue 13's bar
+            (``examples/terminal_value_cartpole.py``). A warm start needs fewer.
         target_period: updates between refreshes of the targets from a frozen copy of the value (500:
-            long enough to fit a refresh's targets, short enough for 10 refreshes in ``n_updates``).
+            enough to fit one refresh's targets, 10 refreshes in ``n_updates``).
         grad_clip: maximum gradient norm (0 disables).
         pessimism: k of the planner's value ``mean - k * std`` over the members (0: the mean).
         seed: seeds the initial weights and the minibatches.
