@@ -279,8 +279,8 @@ def _cmd_learn(args: argparse.Namespace) -> int:
         "time_limit_s": args.time_limit_s,
     }
     config = AgentConfig(task=args.task, seed=args.seed, **{k: v for k, v in fields.items() if v is not None})
-    if args.cold_start:
-        config = config.replace(warm_start=False)
+    if args.warm_start:
+        config = config.replace(warm_start=True)
     if args.uncertainty_penalty is not None or args.n_particles is not None:
         from mbrl_gym.planning.config import planner_preset
 
@@ -466,7 +466,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--initial-episodes", type=int, help="random episodes before the first model (default 1)")
     p.add_argument("--episodes-per-round", type=int, help="MPC episodes between trainings (default 1)")
     p.add_argument("--updates-per-round", type=int, help="gradient updates per training (default 4000)")
-    p.add_argument("--cold-start", action="store_true", help="train a fresh ensemble every round")
+    p.add_argument("--warm-start", action="store_true", help="continue from the previous round's weights")
     p.add_argument("--uncertainty-penalty", type=float, help="planner lambda: > 0 pessimistic, < 0 optimistic")
     p.add_argument("--optimism", type=float, default=0.0, help="lambda magnitude of the optimistic first rounds")
     p.add_argument("--optimism-rounds", type=int, default=0, help="MPC rounds planned with -|--optimism|")

@@ -71,15 +71,17 @@ class AgentConfig(JsonConfig):
         updates_per_round: most gradient updates per round's training (``training.patience`` may stop it
             earlier).
         warm_start: each round continues from the previous round's weights (True), or trains a fresh
-            ensemble from scratch (False).
+            ensemble from scratch (False, the default: on cartpole-swingup a warm-started ensemble stayed at
+            0.066 validation trajectory MSE where a fresh one on the same data reached 0.025; docs/results.md).
         validation_block_s: the validation set is every ``validation_every``-th block of this many seconds
             of every episode (``Trajectories.holdout_blocks``).
         validation_every: one in how many blocks is held out.
         model: the ensemble; default Table 1's deterministic model of the task.
         training: each round's optimisation; default Table 1's with the multi-step horizon capped at 5
             (the loop retrains every round: H = 5 costs a quarter of cartpole's H = 20, and the paper's
-            ablation finds H of 3-5 best), validated every 500 updates. Its ``n_updates`` is replaced by
-            ``updates_per_round`` and its seed by one drawn per round.
+            ablation finds H of 3-5 best), validated every 500 updates and stopped after 2 validations
+            without improvement (the budget then follows the data: more data, later best). Its ``n_updates``
+            is replaced by ``updates_per_round`` and its seed by one drawn per round.
         planner: the MPC; default Table 1's planner of the task.
         uncertainty_penalty_by_round: the planner's ``uncertainty_penalty`` in the MPC rounds 1, 2, ...
             (e.g. ``(-0.5, -0.5)``: optimistic exploration in the first two); later rounds use the
@@ -93,7 +95,7 @@ class AgentConfig(JsonConfig):
     initial_episodes: int = 1
     episodes_per_round: int = 1
     updates_per_round: int = 4000
-    warm_start: bool = True
+    warm_start: bool = False
     validation_block_s: float = 1.0
     validation_every: int = 5
     model: ModelConfig | None = None
@@ -126,7 +128,9 @@ class AgentConfig(JsonConfig):
         if get_task_spec(self.task).name not in MODEL_PRESETS and control_dt is not None:
             model = model.replace(dt=control_dt)
         if self.training is None:
-            training = training.replace(multi_step_horizon=min(training.multi_step_horizon, 5), eval_every=500)
+            training = training.replace(
+                multi_step_horizon=min(training.multi_step_horizon, 5), eval_every=500, patience=2
+            )
         return self.replace(
             model=model if self.model is None else self.model,
             training=(training if self.training is None else self.training).replace(n_updates=self.updates_per_round),
