@@ -67,11 +67,13 @@ class DistillConfig(JsonConfig):
     """How a teacher is distilled (defaults sized for cartpole-swingup at a 0.01 s control step).
 
     The cost of a run is the teacher's: every collected step is one teacher ``predict``, about 0.15 s
-    for the Table 1 cartpole planner on a learned model, so a 1000-step episode is ~2.5 min. The
-    defaults label 6 episodes (2 teacher episodes, then 4 DAgger iterations of 1), ~15 min, 6000 states:
-    cartpole's swing-up and balance are one smooth 5-D feedback law, which a 256 x 256 MLP fits
-    from a few thousand states; what the student lacks after plain BC is the states it drifts to, which
-    is what the DAgger episodes add. Fitting costs seconds next to that.
+    for the Table 1 cartpole planner on a learned model (0.25 s on a busy 2-core machine), so a
+    1000-step episode is ~2.5 min. The defaults label 6000 states, ~15-25 min: 2 whole teacher episodes
+    (swing-up and balance, 2000 states) for the first fit, then 10 DAgger iterations of one 4 s episode.
+    A first run with 4 iterations of whole episodes measured why: its students swung up 2-3 s later than
+    the teacher and then balanced, and refits on its 6000 states all scored 340-590 whatever the epochs
+    or width (a fit-limited student would have improved): the states are the limit, and the students'
+    errors lie in the swing-up. Fitting costs seconds to a minute next to the labelling.
 
     Attributes:
         iterations: DAgger iterations after the first (behaviour-cloning) fit; 0 is plain BC.
@@ -80,7 +82,8 @@ class DistillConfig(JsonConfig):
         episodes_per_iteration: episodes collected (and labelled by the teacher) per DAgger iteration.
         epochs: passes over the aggregated data per fit. The student is warm-started from the previous
             iteration's, so later fits refine; the updates per fit grow with the data (a fixed count would
-            leave the later, larger datasets underfitted).
+            leave the later, larger datasets underfitted). 100: refits of the first run's data scored 460
+            at 50 epochs and 546 at 200 (one seed; the training MSE plateaus near 0.04, the CEM's own jitter).
         batch_size: states per gradient step.
         learning_rate: Adam's step size, kept across iterations (as is Adam's state).
         hidden_sizes: the student MLP's hidden layer widths (ReLU, SB3's TD3 actor); 256 x 256 predicts in
@@ -93,8 +96,13 @@ class DistillConfig(JsonConfig):
         beta_decay: beta of iteration i >= 1 is ``beta0 * beta_decay ** (i - 1)`` (0.5: 0.5, 0.25, 0.125,
             ...), so the last iterations label nearly pure student trajectories (the states the distilled
             policy will meet).
+        collect_steps: at most this many steps per DAgger episode (None: the env's whole episode; the BC
+            episodes always run whole). On cartpole the student's errors are in the swing-up (the first ~2-4 s;
+            once up, it balances), so 4 s episodes spend the teacher's time where the corrections are, and the
+            same labelling budget buys 2.5x the DAgger iterations. Their ``collected_scores`` cover those steps.
         eval_episodes: student-only episodes after each fit, for the student's score per iteration (no
-            teacher in them, so they cost only simulation).
+            teacher in them, so they cost only simulation, ~3 s each on cartpole). 5: one student's scores
+            differed by up to 540 points between reset seeds in the first run, and ``keep="best"`` ranks by them.
         eval_seed: reset seed of the first evaluation episode (then ``eval_seed + 1``, ...), the same at
             every iteration so the scores compare.
         keep: which iteration's student ``distill`` returns and saves as ``student.zip``: ``"best"``, the highest
@@ -108,16 +116,17 @@ class DistillConfig(JsonConfig):
             sampling per episode.
     """
 
-    iterations: int = 4
+    iterations: int = 10
     bc_episodes: int = 2
     episodes_per_iteration: int = 1
-    epochs: int = 50
+    epochs: int = 100
     batch_size: int = 256
     learning_rate: float = 1e-3
     hidden_sizes: tuple[int, ...] = (256, 256)
     beta0: float = 0.5
     beta_decay: float = 0.5
-    eval_episodes: int = 2
+    collect_steps: int | None = 400
+    eval_episodes: int = 5
     eval_seed: int = 10_000
     timing_observations: int = 100
     keep: Literal["best", "last"] = "best"
@@ -128,6 +137,8 @@ class DistillConfig(JsonConfig):
         for counted in ("iterations", "eval_episodes", "timing_observations", "bc_episodes"):
             if getattr(self, counted) < 0:
                 raise ValueError(f"{name}.{counted} must be >= 0, got {getattr(self, counted)}")
+        if self.collect_steps is not None and self.collect_steps < 1:
+            raise ValueError(f"{name}.collect_steps must be >= 1 or None (whole episodes), got {self.collect_steps}")
         for positive in ("episodes_per_iteration", "epochs", "batch_size"):
             if getattr(self, positive) < 1:
                 raise ValueError(f"{name}.{positive} must be >= 1, got {getattr(self, positive)}")
@@ -396,7 +407,10 @@ def _collect(
         seed = config.episode_seed(iteration, j)
         labeller = _Labeller(teacher, student, beta, np.random.default_rng([config.seed, iteration, j]), env)
         _reseed_teacher(teacher, seed)
-        episode = record_episode(_Counting(labeller, bar), env, seed, deterministic=True)
+        acting = env
+        if iteration > 0 and config.collect_steps is not None:
+            acting = gym.wrappers.TimeLimit(env, max_episode_steps=config.collect_steps)
+        episode = record_episode(_Counting(labeller, bar), acting, seed, deterministic=True)
         visited = episode.observations[:-1]
         if len(labeller.observations) != len(visited):  # record_episode asks once per step
             raise RuntimeError("the collected episode and its labels differ in length")
@@ -614,12 +628,13 @@ def distill(
             from tqdm.auto import tqdm
 
             steps = getattr(env.unwrapped, "max_episode_steps", None)
-            episodes = (0 if initial_data is not None else config.bc_episodes) + (
-                config.iterations * config.episodes_per_iteration
-            )
-            bar = stack.enter_context(
-                tqdm(total=None if steps is None else steps * episodes, desc="distill", unit="step", mininterval=2)
-            )
+            total = None
+            if steps is not None:
+                dagger_steps = steps if config.collect_steps is None else min(steps, config.collect_steps)
+                total = (0 if initial_data is not None else config.bc_episodes) * steps + (
+                    config.iterations * config.episodes_per_iteration * dagger_steps
+                )
+            bar = stack.enter_context(tqdm(total=total, desc="distill", unit="step", mininterval=2))
             if steps is not None:
                 finished = sum(len(d["observations"]) for d in datasets[1 if initial_data is not None else 0 :])
                 bar.update(finished)

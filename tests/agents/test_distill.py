@@ -318,3 +318,10 @@ def test_the_best_scoring_iteration_is_returned_and_saved(tmp_path, monkeypatch)
     assert kept_last.iteration == 2
     for a, b in zip(actor_parameters(kept_last.model), actor_parameters(last), strict=True):
         torch.testing.assert_close(a, b, rtol=0, atol=0)
+
+
+def test_collect_steps_cut_the_dagger_episodes_only():
+    teacher = LinearTeacher()
+    result = distill(teacher, make_env(), FAST.replace(iterations=2, collect_steps=20), progress=False)
+    assert [row["labelled_states"] for row in result.history] == [100, 20, 20]
+    assert teacher.starts == [0, 50, 100, 120] and teacher.calls == 140
