@@ -30,6 +30,7 @@ def _in_tmp(tmp_path, monkeypatch):
 
 def test_every_example_has_a_smoke_test():
     tested = {"mpc_true_model", "collect_dataset", "train_and_plan", "model_learning_wrapper", "dyna_learned_env"}
+    tested |= {"terminal_value_cartpole", "distill_cartpole"}
     scripts = {p.stem for p in EXAMPLES.glob("*.py") if not p.stem.startswith("torchrl_")}
     assert scripts <= tested, f"examples without a smoke test: {sorted(scripts - tested)}"
 
@@ -80,3 +81,29 @@ def test_dyna_learned_env():
         ]
     )
     assert math.isfinite(result["real_return"]) and math.isfinite(result["model_return"])
+
+
+@pytest.fixture
+def tiny_model(tmp_path):
+    """A cartpole model and its dataset from train_and_plan at tiny budgets."""
+    load_example("train_and_plan").main(
+        [*TINY_COLLECT, "--updates", "50", "--particles", "8", "--out", str(tmp_path / "tp"), "--no-progress"]
+    )
+    return tmp_path / "tp"
+
+
+def test_terminal_value_cartpole(tiny_model, tmp_path):
+    args = ["--model", str(tiny_model / "model"), "--data", str(tiny_model / "data")]
+    args += ["--value-updates", "20", "--target-period", "10", "--episodes", "1", "--seconds", "0.1"]
+    summary = load_example("terminal_value_cartpole").main([*args, "--particles", "8", "--out", str(tmp_path / "tv")])
+    assert set(summary["conditions"]) == {"long", "short_value", "short"}
+    assert summary["planners"]["short_value"]["discount"] == 0.99 and "discount" not in summary["planners"]["long"]
+    assert (tmp_path / "tv" / "value.pt").is_file() and (tmp_path / "tv" / "summary.json").is_file()
+
+
+def test_distill_cartpole(tiny_model, tmp_path):
+    args = ["--model", str(tiny_model / "model"), "--iterations", "1", "--bc-episodes", "1", "--eval-episodes", "1"]
+    args += ["--seconds", "0.2", "--particles", "8", "--out", str(tmp_path / "d"), "--no-progress"]
+    report = load_example("distill_cartpole").main(args)
+    assert report["score_ratio"] is not None and report["predict_s_per_step"]["speedup"] > 1
+    assert Path(report["student_path"]).is_file() and (tmp_path / "d" / "results.json").is_file()

@@ -1,5 +1,37 @@
-"""Agents that learn models and act with them: ``MPCAgent`` (model-based control in the loop)."""
+"""Agents that learn models and act with them.
 
+- ``MPCAgent`` / ``AgentConfig``: model-based control in the loop (act with MPC on the learned ensemble,
+  keep the episodes, retrain), with Stable-Baselines3's algorithm surface (``mbrl-gym learn``).
+- ``ValueEnsemble`` / ``fit_value``: a learned terminal value for the planner (TD(lambda) on real transitions).
+- ``distill`` / ``DistillConfig``: the planner distilled into an SB3 TD3 actor (behaviour cloning + DAgger,
+  ``mbrl-gym distill``).
+"""
+
+from mbrl_gym.agents.distill import DistillConfig, DistillResult, distill, time_predict
 from mbrl_gym.agents.mpc_agent import AgentConfig, MPCAgent, UniformRandomPolicy
+from mbrl_gym.agents.value import (
+    ValueConfig,
+    ValueEnsemble,
+    check_value_matches,
+    fit_value,
+    load_value,
+    planner_config_for,
+    save_value,
+)
 
-__all__ = ["AgentConfig", "MPCAgent", "UniformRandomPolicy"]
+__all__ = [
+    "AgentConfig",
+    "DistillConfig",
+    "DistillResult",
+    "MPCAgent",
+    "UniformRandomPolicy",
+    "ValueConfig",
+    "ValueEnsemble",
+    "check_value_matches",
+    "distill",
+    "fit_value",
+    "load_value",
+    "planner_config_for",
+    "save_value",
+    "time_predict",
+]
