@@ -6,7 +6,8 @@ OMP_NUM_THREADS=1 .venv/bin/python examples/distill_cartpole.py --model runs/dev
 The teacher is ``learned_model_policy(--model)`` with the Table 1 planner at the paper's 0.01 s step; each of
 its steps is a replan (~0.15 s on one core), so a 10 s episode costs ~2.5 min. Distillation (resumable in
 ``--out``/distill) labels ``--bc-episodes`` teacher episodes, then ``--iterations`` x ``--episodes`` DAgger
-episodes of ``--collect-seconds``, and keeps the best-scoring iteration's student; then the saved student (a
+episodes of ``--collect-seconds``, fitting ``--candidates`` students per iteration, and keeps the best-scoring
+student; then the saved student (a
 fresh ``TD3.load``) and a fresh teacher play ``--eval-episodes`` episodes from the same reset seeds.
 ``--out``/results.json (also printed) holds both scores, their ratio, and the median wall time of one
 ``predict`` of each: per step of those episodes, and on the same observations.
@@ -58,10 +59,12 @@ def play(policy: Any, env: gym.Env, seed: int) -> dict[str, Any]:
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", required=True, help="a trained cartpole-swingup model (model.pt or its folder)")
-    parser.add_argument("--iterations", type=int, default=10, help="DAgger iterations after the BC fit")
+    parser.add_argument("--iterations", type=int, default=2, help="DAgger iterations after the BC fit")
     parser.add_argument("--episodes", type=int, default=1, help="episodes labelled per DAgger iteration")
     parser.add_argument("--bc-episodes", type=int, default=2, help="teacher episodes for the first (BC) fit")
     parser.add_argument("--collect-seconds", type=float, default=4.0, help="length of each DAgger episode in s")
+    parser.add_argument("--candidates", type=int, default=4, help="students fitted per iteration, the best kept")
+    parser.add_argument("--epochs", type=int, default=200, help="passes over the data per fit")
     parser.add_argument("--eval-episodes", type=int, default=3, help="episodes of the student and of the teacher")
     parser.add_argument("--seconds", type=float, default=10.0, help="episode length in s (the task's is 10)")
     parser.add_argument("--particles", type=int, help="CEM particles (default: Table 1's 200)")
@@ -84,6 +87,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         bc_episodes=args.bc_episodes,
         episodes_per_iteration=args.episodes,
         collect_steps=max(1, round(args.collect_seconds / 0.01)),
+        candidates=args.candidates,
+        epochs=args.epochs,
         seed=args.seed,
     )
     started = time.perf_counter()

@@ -67,13 +67,15 @@ class DistillConfig(JsonConfig):
     """How a teacher is distilled (defaults sized for cartpole-swingup at a 0.01 s control step).
 
     The cost of a run is the teacher's: every collected step is one teacher ``predict``, about 0.15 s
-    for the Table 1 cartpole planner on a learned model (0.25 s on a busy 2-core machine), so a
-    1000-step episode is ~2.5 min. The defaults label 6000 states, ~15-25 min: 2 whole teacher episodes
-    (swing-up and balance, 2000 states) for the first fit, then 10 DAgger iterations of one 4 s episode.
-    A first run with 4 iterations of whole episodes measured why: its students swung up 2-3 s later than
-    the teacher and then balanced, and refits on its 6000 states all scored 340-590 whatever the epochs
-    or width (a fit-limited student would have improved): the states are the limit, and the students'
-    errors lie in the swing-up. Fitting costs seconds to a minute next to the labelling.
+    for the Table 1 cartpole planner on a learned model (0.2-0.25 s on a busy 2-core machine), so a
+    1000-step episode is ~2.5-4 min. The defaults label 2800 states, ~10-13 min: 2 whole teacher episodes
+    (swing-up and balance) for the first fit, then 2 DAgger iterations of one 4 s episode; fitting and
+    scoring 4 candidates per iteration add ~5 min. Measured on cartpole-swingup with a learned-model MPC
+    teacher (docs in the fields below): a student's score depends more on its seed than on anything else
+    (the students are bimodal, teacher-level or failing), so candidates are ranked in the env; the DAgger
+    iterations of two runs (4 whole episodes; 10 of 4 s) scored below the BC student they started from, so
+    the defaults spend little teacher time on them, and ``keep="best"`` returns the BC student where they
+    do not help.
 
     Attributes:
         iterations: DAgger iterations after the first (behaviour-cloning) fit; 0 is plain BC.
@@ -82,8 +84,9 @@ class DistillConfig(JsonConfig):
         episodes_per_iteration: episodes collected (and labelled by the teacher) per DAgger iteration.
         epochs: passes over the aggregated data per fit. The student is warm-started from the previous
             iteration's, so later fits refine; the updates per fit grow with the data (a fixed count would
-            leave the later, larger datasets underfitted). 100: refits of the first run's data scored 460
-            at 50 epochs and 546 at 200 (one seed; the training MSE plateaus near 0.04, the CEM's own jitter).
+            leave the later, larger datasets underfitted). 200: the best of 4 BC students scored 764 at 100
+            epochs and 861 at 200 on the same states (the training MSE plateaus near 0.025-0.04, the CEM's own
+            jitter); ~25 s per fit of 2000 states on one core.
         batch_size: states per gradient step.
         learning_rate: Adam's step size, kept across iterations (as is Adam's state).
         hidden_sizes: the student MLP's hidden layer widths (ReLU, SB3's TD3 actor); 256 x 256 predicts in
@@ -97,14 +100,19 @@ class DistillConfig(JsonConfig):
             ...), so the last iterations label nearly pure student trajectories (the states the distilled
             policy will meet).
         collect_steps: at most this many steps per DAgger episode (None: the env's whole episode; the BC
-            episodes always run whole). On cartpole the student's errors are in the swing-up (the first ~2-4 s;
-            once up, it balances), so 4 s episodes spend the teacher's time where the corrections are, and the
-            same labelling budget buys 2.5x the DAgger iterations. Their ``collected_scores`` cover those steps.
+            episodes always run whole). On cartpole the students' errors are in the swing-up (they swung up 2-3 s
+            later than the teacher, then balanced), so 4 s episodes spend the teacher's time where the
+            corrections are. Their ``collected_scores`` cover those steps only.
         eval_episodes: student-only episodes after each fit, for the student's score per iteration (no
             teacher in them, so they cost only simulation, ~3 s each on cartpole). 5: one student's scores
             differed by up to 540 points between reset seeds in the first run, and ``keep="best"`` ranks by them.
         eval_seed: reset seed of the first evaluation episode (then ``eval_seed + 1``, ...), the same at
             every iteration so the scores compare.
+        candidates: students fitted per iteration, the one with the best score kept (training goes on from it):
+            candidate 0 continues from the previous iteration's, the others start from fresh weights. Fitting
+            and scoring cost no teacher time. 4: cartpole's BC students on the same 2000 teacher states scored
+            182 to 861 (means of 5 episodes) from student seed and epochs alone, each either teacher-level on
+            nearly every episode or failing on nearly every one; the best of 4 was 764 at 100 epochs, 861 at 200.
         keep: which iteration's student ``distill`` returns and saves as ``student.zip``: ``"best"``, the highest
             ``student_score`` (the later of equals), as DAgger's guarantee is for the best policy of the
             sequence, not the last (cartpole's students swing between iterations by hundreds of points);
@@ -116,10 +124,10 @@ class DistillConfig(JsonConfig):
             sampling per episode.
     """
 
-    iterations: int = 10
+    iterations: int = 2
     bc_episodes: int = 2
     episodes_per_iteration: int = 1
-    epochs: int = 100
+    epochs: int = 200
     batch_size: int = 256
     learning_rate: float = 1e-3
     hidden_sizes: tuple[int, ...] = (256, 256)
@@ -129,6 +137,7 @@ class DistillConfig(JsonConfig):
     eval_episodes: int = 5
     eval_seed: int = 10_000
     timing_observations: int = 100
+    candidates: int = 4
     keep: Literal["best", "last"] = "best"
     seed: int = 0
 
@@ -139,7 +148,12 @@ class DistillConfig(JsonConfig):
                 raise ValueError(f"{name}.{counted} must be >= 0, got {getattr(self, counted)}")
         if self.collect_steps is not None and self.collect_steps < 1:
             raise ValueError(f"{name}.collect_steps must be >= 1 or None (whole episodes), got {self.collect_steps}")
-        for positive in ("episodes_per_iteration", "epochs", "batch_size"):
+        if self.candidates > 1 and self.eval_episodes == 0:
+            raise ValueError(
+                f"{name}.candidates = {self.candidates} needs eval_episodes >= 1 (candidates are ranked by their "
+                "score); set candidates = 1 or give evaluation episodes"
+            )
+        for positive in ("episodes_per_iteration", "epochs", "batch_size", "candidates"):
             if getattr(self, positive) < 1:
                 raise ValueError(f"{name}.{positive} must be >= 1, got {getattr(self, positive)}")
         if not self.learning_rate > 0:
@@ -246,10 +260,21 @@ class _Student:
         obs_dim = int(model.observation_space.shape[0])  # type: ignore[index]
         self.standardizer = Standardizer(obs_dim)
         self.fitted = False
+        self.learning_rate = learning_rate
         self.optimizer = torch.optim.Adam(self.net.parameters(), lr=learning_rate)
         space = model.action_space
         self.low = torch.as_tensor(space.low, dtype=torch.float32)  # type: ignore[attr-defined]
         self.high = torch.as_tensor(space.high, dtype=torch.float32)  # type: ignore[attr-defined]
+
+    def reinit(self, seed: int) -> None:
+        """Fresh weights drawn from ``seed`` (PyTorch's default init, as SB3 builds) and a fresh optimizer; the
+        standardisation is kept. Torch's global generator is left as it was."""
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            for layer in self.net.modules():
+                if isinstance(layer, nn.Linear):
+                    layer.reset_parameters()
+        self.optimizer = torch.optim.Adam(self.net.parameters(), lr=self.learning_rate)
 
     def scale(self, actions: np.ndarray) -> torch.Tensor:
         """Env-unit actions as the actor's [-1, 1] outputs (SB3's ``scale_action``)."""
@@ -257,18 +282,25 @@ class _Student:
         return 2.0 * (a - self.low) / (self.high - self.low) - 1.0
 
     def fit(
-        self, obs: np.ndarray, actions: np.ndarray, config: DistillConfig, iteration: int, writer: Any, step: int
+        self,
+        obs: np.ndarray,
+        actions: np.ndarray,
+        config: DistillConfig,
+        iteration: int,
+        writer: Any,
+        step: int,
+        candidate: int = 0,
     ) -> tuple[float, int]:
         """``config.epochs`` passes of MSE to the scaled ``actions``; returns the last epoch's mean loss and the
-        updates made. Minibatches come from a generator seeded by (seed, iteration), so a redone iteration
-        repeats its fit exactly."""
+        updates made. Minibatches come from a generator seeded by (seed, iteration, candidate), so a redone
+        iteration repeats its fit exactly."""
         x = torch.as_tensor(obs, dtype=torch.float32)
         y = self.scale(actions)
         if not self.fitted:
             self.standardizer.fit(x)
             self.fitted = True
         x = self.standardizer.normalize(x)
-        generator = torch.Generator().manual_seed(config.seed * 100_003 + iteration)
+        generator = torch.Generator().manual_seed(_derived_seed(config.seed, iteration, candidate, 0))
         self.net.train()
         updates, epoch_loss = 0, float("nan")
         for _ in range(config.epochs):
@@ -712,8 +744,25 @@ def _iteration(
     observations = np.concatenate([d["observations"] for d in datasets])
     actions = np.concatenate([d["actions"] for d in datasets])
     step = sum(int(r["updates"]) for r in history)
-    loss, updates = student.fit(observations, actions, config, iteration, writer, step)
-    scores = _evaluate(student.model, env, config)
+    warm = copy.deepcopy(student.state()) if student.fitted else None
+    best: tuple[float, int, float, list[float], dict[str, Any]] | None = None
+    candidate_scores = []
+    for k in range(config.candidates):
+        if k > 0:  # a fresh network; candidate 0 is the warm-started one (at iteration 0, SB3's own init)
+            if warm is not None:
+                student.load_state(warm)
+            student.reinit(_derived_seed(config.seed, iteration, k, 1))
+        loss, updates = student.fit(observations, actions, config, iteration, writer if k == 0 else None, step, k)
+        scores = _evaluate(student.model, env, config)
+        mean = float(np.mean(scores)) if scores else -math.inf
+        candidate_scores.append(mean if scores else None)
+        if best is None or mean > best[0]:
+            best = (mean, k, loss, scores, copy.deepcopy(student.state()) if config.candidates > 1 else {})
+    assert best is not None
+    _, chosen, loss, scores, state = best
+    if config.candidates > 1:
+        student.load_state(state)
+    row["candidate"], row["candidate_scores"] = chosen, candidate_scores
     row.update(
         labelled_states=len(datasets[-1]["observations"]),
         dataset_size=len(observations),
@@ -733,6 +782,11 @@ def _iteration(
     if bar is not None:
         bar.set_postfix(iteration=iteration, student=f"{row['student_score'] or float('nan'):.1f}")
     return row
+
+
+def _derived_seed(*parts: int) -> int:
+    """A 63-bit seed from integers (seed, iteration, candidate, purpose), distinct for distinct tuples."""
+    return int(np.random.SeedSequence([int(p) for p in parts]).generate_state(2, dtype=np.uint64)[0] >> np.uint64(1))
 
 
 def _iteration_dir(folder: RunFolder, iteration: int) -> Path:

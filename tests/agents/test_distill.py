@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 import json
 import subprocess
 import sys
@@ -17,7 +18,7 @@ from mbrl_gym.agents.distill import DistillConfig, distill, time_predict
 from mbrl_gym.planning import planner_preset, true_model_policy
 
 # A cheap schedule: 0.5 s episodes (50 steps at cartpole's 0.01 s), two DAgger iterations.
-FAST = DistillConfig(iterations=2, bc_episodes=2, epochs=40, eval_episodes=1, timing_observations=0)
+FAST = DistillConfig(iterations=2, bc_episodes=2, epochs=40, eval_episodes=1, timing_observations=0, candidates=1)
 
 
 def make_env(seconds: float = 0.5) -> gym.Env:
@@ -157,15 +158,16 @@ def test_a_fresh_td3_load_acts_without_mbrl_gym(tmp_path):
 
 def test_resume_after_an_interrupted_iteration_matches_an_uninterrupted_run(tmp_path):
     env = make_env()
-    whole = distill(LinearTeacher(), env, FAST, out_dir=tmp_path / "whole", progress=False)
+    config = FAST.replace(candidates=2)  # the candidates' fits and ranking repeat too
+    whole = distill(LinearTeacher(), env, config, out_dir=tmp_path / "whole", progress=False)
     # Killed in iteration 2 (steps 0-99: iteration 0, 100-149: iteration 1), after iterations 0 and 1 finished.
     with pytest.raises(KeyboardInterrupt):
-        distill(FailingTeacher(fail_at=170), env, FAST, out_dir=tmp_path / "cut", progress=False)
+        distill(FailingTeacher(fail_at=170), env, config, out_dir=tmp_path / "cut", progress=False)
     progress = json.loads((tmp_path / "cut" / "progress.json").read_text())
     assert [row["iteration"] for row in progress["iterations"]] == [0, 1]
     assert not (tmp_path / "cut" / "iterations" / "002").exists()
     teacher = LinearTeacher()
-    resumed = distill(teacher, env, FAST, out_dir=tmp_path / "cut", progress=False)
+    resumed = distill(teacher, env, config, out_dir=tmp_path / "cut", progress=False)
     assert teacher.calls == 50  # only iteration 2 was collected again
     for a, b in zip(actor_parameters(whole.model), actor_parameters(resumed.model), strict=True):
         torch.testing.assert_close(a, b, rtol=0, atol=0)
@@ -174,7 +176,7 @@ def test_resume_after_an_interrupted_iteration_matches_an_uninterrupted_run(tmp_
     # A finished folder returns its student at once; a summary left behind by a kill is rewritten from the records.
     (tmp_path / "cut" / "summary.json").write_text(json.dumps({"iterations": 2}))
     again = LinearTeacher()
-    distill(again, env, FAST, out_dir=tmp_path / "cut", progress=False)
+    distill(again, env, config, out_dir=tmp_path / "cut", progress=False)
     assert again.calls == 0
     summary = json.loads((tmp_path / "cut" / "summary.json").read_text())
     assert summary["iterations"] == 3 and summary["student_score"] == [r["student_score"] for r in whole.history]
@@ -294,7 +296,7 @@ def test_an_mpc_teacher_is_reseeded_per_episode():
 
 
 def test_the_best_scoring_iteration_is_returned_and_saved(tmp_path, monkeypatch):
-    import mbrl_gym.agents.distill as module
+    module = importlib.import_module("mbrl_gym.agents.distill")  # the package exports a function of that name
 
     # Scores that fall with each iteration (the student's episodes are too short to rank students here).
     evaluated = []
@@ -325,3 +327,30 @@ def test_collect_steps_cut_the_dagger_episodes_only():
     result = distill(teacher, make_env(), FAST.replace(iterations=2, collect_steps=20), progress=False)
     assert [row["labelled_states"] for row in result.history] == [100, 20, 20]
     assert teacher.starts == [0, 50, 100, 120] and teacher.calls == 140
+
+
+def test_the_best_of_the_candidates_is_kept(monkeypatch):
+    module = importlib.import_module("mbrl_gym.agents.distill")  # the package exports a function of that name
+
+    env = make_env()
+    config = FAST.replace(iterations=0, candidates=3)
+    single = distill(LinearTeacher(), env, config.replace(candidates=1), progress=False)
+    # With the env's own scores: the kept student is the best-scoring candidate.
+    result = distill(LinearTeacher(), env, config, progress=False)
+    row = result.history[0]
+    assert len(row["candidate_scores"]) == 3 and row["student_score"] == max(row["candidate_scores"])
+    assert row["candidate_scores"][0] == single.history[0]["student_score"]  # candidate 0 is the plain run's student
+    # Ranked by given scores: candidate 1, a fresh network unlike candidate 0.
+    scores = iter([1.0, 5.0, 3.0])
+    monkeypatch.setattr(module, "_evaluate", lambda student, env, config: [next(scores)])
+    ranked = distill(LinearTeacher(), env, config, progress=False)
+    assert ranked.history[0]["candidate"] == 1 and ranked.history[0]["candidate_scores"] == [1.0, 5.0, 3.0]
+    pairs = zip(actor_parameters(ranked.model), actor_parameters(single.model), strict=True)
+    assert any(not torch.equal(a, b) for a, b in pairs)
+    again = iter([1.0, 5.0, 3.0])
+    monkeypatch.setattr(module, "_evaluate", lambda student, env, config: [next(again)])
+    repeat = distill(LinearTeacher(), env, config, progress=False)
+    for a, b in zip(actor_parameters(ranked.model), actor_parameters(repeat.model), strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+    with pytest.raises(ValueError, match=r"candidates = 3 needs eval_episodes >= 1"):
+        config.replace(eval_episodes=0)
