@@ -3,11 +3,11 @@
 - ``MPCAgent`` / ``AgentConfig``: model-based control in the loop (act with MPC on the learned ensemble,
   keep the episodes, retrain), with Stable-Baselines3's algorithm surface (``mbrl-gym learn``).
 - ``ValueEnsemble`` / ``fit_value``: a learned terminal value for the planner (TD(lambda) on real transitions).
-- ``distill`` / ``DistillConfig``: the planner distilled into an SB3 TD3 actor (behaviour cloning + DAgger,
-  ``mbrl-gym distill``).
+- ``distill.distill`` / ``DistillConfig``: the planner distilled into an SB3 TD3 actor (behaviour cloning +
+  DAgger, ``mbrl-gym distill``); the function keeps to its module, whose name it shares.
 """
 
-from mbrl_gym.agents.distill import DistillConfig, DistillResult, distill, time_predict
+from mbrl_gym.agents.distill import DistillConfig, DistillResult, time_predict
 from mbrl_gym.agents.mpc_agent import AgentConfig, MPCAgent, UniformRandomPolicy
 from mbrl_gym.agents.value import (
     ValueConfig,
@@ -28,7 +28,6 @@ __all__ = [
     "ValueConfig",
     "ValueEnsemble",
     "check_value_matches",
-    "distill",
     "fit_value",
     "load_value",
     "planner_config_for",

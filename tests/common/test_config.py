@@ -17,6 +17,7 @@ import mbrl_gym.demo
 import mbrl_gym.evaluation.runner
 import mbrl_gym.experiments.config
 from mbrl_gym import cli
+from mbrl_gym.agents import AgentConfig, DistillConfig, ValueConfig
 from mbrl_gym.common.config import JsonConfig
 from mbrl_gym.data.config import CollectConfig
 from mbrl_gym.demo import DemoConfig
@@ -163,6 +164,9 @@ VALID: dict[type[JsonConfig], Any] = {
     CollectConfig: functools.partial(CollectConfig, task="cartpole-swingup"),
     EvaluationConfig: functools.partial(EvaluationConfig, task="cartpole-swingup"),
     DemoConfig: DemoConfig,
+    AgentConfig: functools.partial(AgentConfig, task="cartpole-swingup"),
+    ValueConfig: ValueConfig,
+    DistillConfig: DistillConfig,
     Variant: functools.partial(Variant, label="v"),
     ExperimentConfig: functools.partial(get_experiment, "det-vs-sto", quick=True),
 }
@@ -265,7 +269,9 @@ def test_every_real_config_round_trips_through_json(cls, tmp_path):
         (lambda: CollectConfig(task="cartpole-swingup", seed=-1), "CollectConfig.seed must be >= 0"),
         (lambda: CollectConfig(task="cartpole-swingup", time_limit_s=0.0), "CollectConfig.time_limit_s must be a pos"),
         (lambda: CollectConfig(task="cartpole-swingup", first_snapshot=0), "CollectConfig.first_snapshot must be"),
-        (lambda: DemoConfig(eval_episodes=0), "DemoConfig.eval_episodes must be >= 1"),
+        (lambda: DemoConfig(max_rounds=0), "DemoConfig.max_rounds must be >= 1"),
+        (lambda: AgentConfig(task="cartpole-swingup", validation_every=1), "AgentConfig.validation_every must be >= 2"),
+        (lambda: AgentConfig(task="cartpole-swing"), "unknown task 'cartpole-swing'"),
         (lambda: DemoConfig(episode_s=0.0), "DemoConfig.episode_s must be a positive number"),
         (lambda: DemoConfig(task="cartpole-swing"), "unknown task 'cartpole-swing'"),
         (lambda: Variant(label="v", evaluation_overrides={"episodes": 0}), "variant 'v'.*EvaluationConfig.episodes"),
