@@ -73,7 +73,9 @@ class DistillConfig(JsonConfig):
     scoring 4 candidates per iteration add ~5 min. Measured on cartpole-swingup with a learned-model MPC
     teacher (docs in the fields below): a student's score depends more on its seed than on anything else
     (the students are bimodal, teacher-level or failing), so candidates are ranked in the env; the DAgger
-    iterations of two runs (4 whole episodes; 10 of 4 s) scored below the BC student they started from, so
+    iterations of three runs (4 whole episodes; 10 of 4 s; 2 of 4 s) scored below the BC student they started
+    from (the teacher's labels on the students' states were 41-58% saturated at the bounds, against 6% on its
+    own, and uncorrelated with the students' actions: the learned model is off its data there), so
     the defaults spend little teacher time on them, and ``keep="best"`` returns the BC student where they
     do not help.
 
@@ -113,6 +115,9 @@ class DistillConfig(JsonConfig):
             and scoring cost no teacher time. 4: cartpole's BC students on the same 2000 teacher states scored
             182 to 861 (means of 5 episodes) from student seed and epochs alone, each either teacher-level on
             nearly every episode or failing on nearly every one; the best of 4 was 764 at 100 epochs, 861 at 200.
+            The ranking fits the evaluation seeds too: a run's kept student scored 825 on them and 506 on three
+            other reset seeds (cartpole's swing-up outcome turns on tiny initial differences); more
+            ``eval_episodes`` make it less so, at ~3 s each.
         keep: which iteration's student ``distill`` returns and saves as ``student.zip``: ``"best"``, the highest
             ``student_score`` (the later of equals), as DAgger's guarantee is for the best policy of the
             sequence, not the last (cartpole's students swing between iterations by hundreds of points);
