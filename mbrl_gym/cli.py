@@ -290,6 +290,13 @@ def _cmd_learn(args: argparse.Namespace) -> int:
         )
     if args.optimism_rounds:
         config = config.replace(uncertainty_penalty_by_round=(-abs(args.optimism),) * args.optimism_rounds)
+    if args.step_s is not None:
+        if args.control_dt is not None and args.control_dt != args.step_s:
+            raise ValueError(
+                f"--step-s {args.step_s} sets the control step too; drop --control-dt {args.control_dt} or make "
+                "them equal"
+            )
+        config = config.with_time_step(args.step_s)
     _check_device(args.device)
     out = _check_out(args.out or f"runs/learn/{args.task}-seed{args.seed}")
     _threads(args)
@@ -472,6 +479,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--optimism-rounds", type=int, default=0, help="MPC rounds planned with -|--optimism|")
     p.add_argument("--n-particles", type=int, help="override the preset's particles")
     p.add_argument("--control-dt", type=float, help="env control step in s (default: Table 1 replan interval)")
+    p.add_argument("--step-s", type=float, help="control, replan and model step in s, all at once (default: Table 1's)")
     p.add_argument("--time-limit-s", type=float, help="episode length in s (default: dm_control's)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu", help="torch device of the model: cpu, cuda, cuda:N or auto")

@@ -46,6 +46,9 @@ class DemoConfig(JsonConfig):
         max_rounds: most MPC episodes in the loop (the first plans with the offline model).
         target_ratio: the loop stops once an episode scores this share of the true model's score.
         episode_s: length of the planned episodes, seconds (None: dm_control's).
+        step_s: the control, replan and model time step, seconds (None: Table 1's, 0.01 s on
+            cartpole-swingup). 0.02 s halves both the replans per episode and the model steps per
+            planning horizon, so a planned episode costs a quarter; the dataset is recorded at this step.
         seed: seeds every stage.
     """
 
@@ -60,6 +63,7 @@ class DemoConfig(JsonConfig):
     max_rounds: int = 6
     target_ratio: float = 0.9
     episode_s: float | None = None
+    step_s: float | None = 0.02
     seed: int = 0
 
     def _validate(self) -> None:
@@ -80,7 +84,7 @@ class DemoConfig(JsonConfig):
             raise ValueError(f"DemoConfig.multi_step_horizon must be >= 1 or None, got {self.multi_step_horizon}")
         if not 0 < self.target_ratio <= 1.5:
             raise ValueError(f"DemoConfig.target_ratio must be in (0, 1.5], got {self.target_ratio}")
-        self._require_positive_seconds("episode_s")
+        self._require_positive_seconds("episode_s", "step_s")
         if self.seed < 0:
             raise ValueError(f"DemoConfig.seed must be >= 0, got {self.seed}")
 
@@ -103,13 +107,13 @@ class DemoConfig(JsonConfig):
 
 def run_demo(config: DemoConfig, out_dir: str | Path = "runs/demo", progress: bool = True) -> dict[str, Any]:
     """Run (or resume) the demo into ``out_dir`` and return its summary; prints the table."""
-    from mbrl_gym.planning.config import TRUE_MODEL, planner_preset
+    from mbrl_gym.planning.config import TRUE_MODEL
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_json(out / "demo_config.json", config.to_dict())
     timings: dict[str, float] = {}
-    planner = planner_preset(config.task, n_particles=config.n_particles)
+    planner = demo_planner(config)
 
     started = time.perf_counter()
     print(f"[1/3] collecting a {config.n_snapshots}-snapshot SAC dataset ({config.sac_timesteps} training steps)")
@@ -153,6 +157,14 @@ def run_demo(config: DemoConfig, out_dir: str | Path = "runs/demo", progress: bo
     return summary
 
 
+def demo_planner(config: DemoConfig) -> PlannerConfig:
+    """Table 1's planner of the task at the demo's particles and time step."""
+    from mbrl_gym.planning.config import planner_preset
+
+    steps = {} if config.step_s is None else {"replan_interval_s": config.step_s, "dynamics_dt": config.step_s}
+    return planner_preset(config.task, n_particles=config.n_particles, **steps)
+
+
 def _collect(config: DemoConfig, planner: PlannerConfig, out: Path, progress: bool) -> CollectResult:
     """Stage 1: the multi-snapshot SAC dataset, at the planner's replan interval."""
     from mbrl_gym.data import CollectConfig, collect
@@ -191,6 +203,8 @@ def _loop(config: DemoConfig, planner: PlannerConfig, out: Path, target: float, 
         time_limit_s=config.episode_s,
         seed=config.seed,
     )
+    if config.step_s is not None:
+        agent_config = agent_config.with_time_step(config.step_s)
     if config.multi_step_horizon is not None or config.n_members != 5:
         resolved = agent_config.resolved()
         assert resolved.training is not None and resolved.model is not None

@@ -137,6 +137,18 @@ class AgentConfig(JsonConfig):
             planner=planner_preset(self.task) if self.planner is None else self.planner,
         )
 
+    def with_time_step(self, step_s: float) -> AgentConfig:
+        """This config, resolved, with the environment's control step, the planner's replan interval and
+        rollout step and the model's step all ``step_s`` seconds. On cartpole-swingup 0.02 s (Table 1:
+        0.01 s) halves both the replans per episode and the model steps per planning horizon."""
+        resolved = self.resolved()
+        assert resolved.model is not None and resolved.planner is not None
+        return resolved.replace(
+            control_dt=step_s,
+            model=resolved.model.replace(dt=step_s),
+            planner=resolved.planner.replace(replan_interval_s=step_s, dynamics_dt=step_s),
+        )
+
     def planner_for_round(self, mpc_round: int) -> PlannerConfig:
         """The planner of MPC round ``mpc_round`` (1 is the first with a model)."""
         assert self.planner is not None, "resolve the config first"

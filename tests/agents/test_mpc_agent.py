@@ -220,6 +220,25 @@ def test_learn_command(tmp_path, capsys):
     assert "another config (agent.seed: 0 -> 1)" in capsys.readouterr().err
 
 
+def test_one_time_step_sets_the_control_replan_and_model_steps(tmp_path):
+    config = tiny(updates_per_round=5).with_time_step(0.02)
+    assert config.control_dt == config.model.dt == config.planner.replan_interval_s == config.planner.dynamics_dt
+    agent = MPCAgent(TASK, config, out_dir=tmp_path / "run", verbose=0)
+    agent.learn(50)
+    # 0.5 s episodes at 0.02 s: 25 recorded steps each, and the policy plans at the model's step.
+    assert [len(e) for e in agent.episodes] == [25, 25]
+    assert agent.control_dt == 0.02 and agent.model.dt == 0.02
+
+
+def test_learn_step_s_conflicting_with_control_dt_is_named(tmp_path, capsys):
+    from mbrl_gym.cli import main
+
+    args = ["learn", "--task", TASK, "--timesteps", "10", "--step-s", "0.02", "--control-dt", "0.01"]
+    assert main([*args, "--out", str(tmp_path / "run"), "--no-progress"]) == 2
+    assert "--step-s 0.02 sets the control step too" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
+
+
 def test_distill_command_distils_the_agents_planner(trained, tmp_path, capsys):
     from stable_baselines3 import TD3
 
