@@ -30,7 +30,7 @@ def _in_tmp(tmp_path, monkeypatch):
 
 def test_every_example_has_a_smoke_test():
     tested = {"mpc_true_model", "collect_dataset", "train_and_plan", "model_learning_wrapper", "dyna_learned_env"}
-    tested |= {"terminal_value_cartpole", "distill_cartpole"}
+    tested |= {"terminal_value_cartpole", "distill_cartpole", "uncertainty_penalty_cartpole"}
     scripts = {p.stem for p in EXAMPLES.glob("*.py") if not p.stem.startswith("torchrl_")}
     assert scripts <= tested, f"examples without a smoke test: {sorted(scripts - tested)}"
 
@@ -107,3 +107,24 @@ def test_distill_cartpole(tiny_model, tmp_path):
     report = load_example("distill_cartpole").main(args)
     assert report["score_ratio"] is not None and report["predict_s_per_step"]["speedup"] > 1
     assert Path(report["student_path"]).is_file() and (tmp_path / "d" / "results.json").is_file()
+
+
+def test_uncertainty_penalty_cartpole(tmp_path):
+    from mbrl_gym.agents import AgentConfig, MPCAgent
+    from mbrl_gym.models import ModelConfig
+    from mbrl_gym.planning import planner_preset
+
+    config = AgentConfig(
+        task="cartpole-swingup",
+        time_limit_s=0.3,
+        updates_per_round=10,
+        validation_block_s=0.1,
+        model=ModelConfig(hidden_sizes=(16,), n_members=2),
+        planner=planner_preset("cartpole-swingup", n_particles=8, horizon_s=0.1),
+    )
+    MPCAgent("cartpole-swingup", config, out_dir=tmp_path / "agent", verbose=0).learn(30)
+    model = tmp_path / "agent" / "rounds" / "round_000" / "model"
+    args = ["--model", str(model), "--penalties", "0", "2", "--episodes", "2", "--time-limit-s", "0.2"]
+    result = load_example("uncertainty_penalty_cartpole").main([*args, "--n-particles", "8", "--out", "pen"])
+    assert [row["uncertainty_penalty"] for row in result["rows"]] == [0.0, 2.0]
+    assert all(len(row["task_scores"]) == 2 and 0 <= row["mean"] <= 1000 for row in result["rows"])
