@@ -40,6 +40,7 @@ from mbrl_gym.common.io import atomic_write_bytes
 from mbrl_gym.common.run_folder import RunFolder
 from mbrl_gym.data.rollout import Predictor, record_episode
 from mbrl_gym.models.ensemble import Standardizer
+from mbrl_gym.planning.mpc_policy import MPCPolicy
 
 if TYPE_CHECKING:
     from stable_baselines3 import TD3
@@ -412,14 +413,11 @@ class _Labeller:
 
 
 def _reseed_teacher(teacher: Any, seed: int) -> None:
-    """Reseed an ``MPCPolicy`` teacher's sampling (its planners' and its model's generators), so an episode's
-    labels depend on the episode's seed only, not on what the teacher did before (a resumed run repeats an
-    uninterrupted one). Other teachers are left alone."""
-    for group in ("planners", "dynamics"):
-        for i, part in enumerate(getattr(teacher, group, None) or []):
-            generator = getattr(part, "generator", None)
-            if isinstance(generator, torch.Generator):
-                generator.manual_seed(seed * 7919 + i)
+    """Restart an ``MPCPolicy`` teacher's sampling from ``seed``, so an episode's labels depend on the episode's
+    seed only, not on what the teacher did before (a resumed run repeats an uninterrupted one). Other
+    teachers are left alone (an SB3 algorithm's ``set_random_seed`` would reseed the global generators)."""
+    if isinstance(teacher, MPCPolicy):
+        teacher.set_random_seed(seed)
 
 
 def _score(episode: Any) -> float:

@@ -121,6 +121,10 @@ class CEMPlanner:
         self.noise_scale = torch.where(torch.isfinite(half_range), half_range, torch.ones_like(half_range))
         self.generator = torch.Generator().manual_seed(0 if seed is None else int(seed))
 
+    def seed(self, seed: int) -> None:
+        """Restart the sampling noise from ``seed``, as if the planner had been built with it."""
+        self.generator.manual_seed(int(seed))
+
     def initial_points(self) -> torch.Tensor:
         """The plan before any information: the middle of the action bounds (0 where unbounded)."""
         middle = (self.low + self.high) / 2

@@ -74,5 +74,9 @@ class Dynamics(abc.ABC):
     def reset(self) -> None:  # noqa: B027  (optional hook, a no-op by default)
         """Called at the start of every episode (the simulator re-reads per-episode model constants)."""
 
+    def seed(self, seed: int) -> None:  # noqa: B027  (optional hook, a no-op by default)
+        """Restart the dynamics' own randomness from ``seed`` (a stochastic model's sampling); dynamics
+        without any, like the simulator and deterministic models, ignore it."""
+
     def __repr__(self) -> str:
         return f"{type(self).__name__}(dt={self.dt:g} s, obs_dim={self.obs_dim}, action_dim={self.action_dim})"

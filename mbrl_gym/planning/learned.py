@@ -76,6 +76,9 @@ class LearnedDynamics(Dynamics):
         self.task = task
         self.precision = precision
 
+    def seed(self, seed: int) -> None:
+        self.generator.manual_seed(seed)
+
     @classmethod
     def from_checkpoint(
         cls, path: str | Path, task: str | None = None, device: str | None = None, **kwargs

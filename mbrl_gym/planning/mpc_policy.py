@@ -185,6 +185,17 @@ class MPCPolicy:
             self._plans[i] = _EnvPlan()
             self._dynamics_of(i).reset()
 
+    def set_random_seed(self, seed: int) -> None:
+        """Restart all sampling from ``seed``, as if the policy had been built with it (SB3's name): environment
+        i's planner from ``seed + i``, the dynamics' own noise from ``seed``. What the policy does from here
+        then depends on ``seed`` and the observations alone, not on the episodes it planned before (so a
+        resumed job repeats an uninterrupted one)."""
+        self.seed = int(seed)
+        for i, planner in enumerate(self.planners):
+            planner.seed(self.seed + i)
+        for dynamics in self.dynamics:
+            dynamics.seed(self.seed)
+
     # -- diagnostics -----------------------------------------------------------------------------------
 
     def diagnostics(self, env_index: int = 0) -> list[StepDiagnostics]:

@@ -69,6 +69,28 @@ def test_seeded_policies_act_identically():
     np.testing.assert_array_equal(actions[0], actions[1])
 
 
+def test_set_random_seed_restarts_the_sampling_as_a_new_policy_would():
+    def actions_from(policy, env, reset_seed=2):
+        obs, _ = env.reset(seed=reset_seed)
+        policy.reset()
+        seq = []
+        for _ in range(4):
+            a, _ = policy.predict(obs)
+            obs, *_ = env.step(a)
+            seq.append(a)
+        return np.array(seq)
+
+    env = make_env(0.5)
+    used = true_model_policy(env, SMALL, seed=5)
+    first = actions_from(used, env)
+    assert not np.array_equal(actions_from(used, env), first)  # the sampling went on
+    used.set_random_seed(11)
+    fresh_env = make_env(0.5)
+    np.testing.assert_array_equal(
+        actions_from(used, env), actions_from(true_model_policy(fresh_env, SMALL, seed=11), fresh_env)
+    )
+
+
 def test_evaluate_policy_on_a_plain_env_and_on_a_dummy_vec_env():
     env = make_env(0.5)
     policy = true_model_policy(env, SMALL, seed=0)
