@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
-from typing import Literal
+from typing import Any, Literal
 
 from mbrl_gym.common.config import JsonConfig
 from mbrl_gym.envs.task_spec import parse_task_name
@@ -83,6 +83,10 @@ class TrainingConfig(JsonConfig):
             same algorithm, deterministic with a seed; rounding differs in the last bits).
         patience: stop early after this many validations in a row without a better test trajectory
             MSE (None: run all ``n_updates``). The best model is kept either way.
+        keep: the model a training returns and saves: ``"best"``, the validation with the lowest test
+            trajectory MSE, or ``"last"``, the final weights (validations then only measure; no
+            ``patience``). For where a held-out MSE is a poor guide to the planner's reward (the paper
+            finds it one) or the test set is small.
     """
 
     learning_rate: float = 5e-4
@@ -101,8 +105,14 @@ class TrainingConfig(JsonConfig):
     precision: Precision = "fp32"
     fused_update: bool = False
     patience: int | None = None
+    keep: Literal["best", "last"] = "best"
 
     def _validate(self) -> None:
+        if self.keep == "last" and self.patience is not None:
+            raise ValueError(
+                "TrainingConfig.patience stops at the best validation, keep='last' keeps the final weights: "
+                f"set patience=None with keep='last' (got patience={self.patience})"
+            )
         if self.patience is not None and self.patience < 1:
             raise ValueError(f"TrainingConfig.patience must be >= 1 validations or None, got {self.patience}")
         if self.multi_step_horizon < 1:
@@ -128,6 +138,14 @@ class TrainingConfig(JsonConfig):
             raise ValueError(f"TrainingConfig.trajectory_horizon_s must be a positive number of seconds, got {horizon}")
         if self.seed < 0:
             raise ValueError(f"TrainingConfig.seed must be >= 0, got {self.seed}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """The fields as a dict; ``keep`` only where it is not ``"best"`` (it came later), so the records of
+        configs from before it existed (agent and training folders) still match."""
+        fields = super().to_dict()
+        if fields["keep"] == "best":
+            del fields["keep"]
+        return fields
 
     def horizon_at(self, update: int) -> int:
         """The multi-step horizon used at update ``update`` (0-based)."""

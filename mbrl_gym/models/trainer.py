@@ -49,7 +49,8 @@ class FitResult:
     """What training produced.
 
     Attributes:
-        model: the best ensemble (lowest test trajectory MSE of the ensemble mean).
+        model: the kept ensemble: the best (lowest test trajectory MSE of the ensemble mean), or the
+            final weights with ``TrainingConfig.keep="last"``.
         best_update: the update it was taken at.
         history: one dict of metrics per validation.
         samples_per_s: training throughput (windows x members per second of update time).
@@ -340,7 +341,8 @@ class Trainer:
             for name in LOGGED:
                 if name in metrics:
                     writer.add_scalar(f"model/{name}", metrics[name], self.update)
-        improved = metrics["trajectory_mse"] < self.best_metric
+        # keep="last": every validation's weights replace the kept ones (the final weights are returned).
+        improved = metrics["trajectory_mse"] < self.best_metric or self.training.keep == "last"
         if improved:
             self.best_metric, self.best_update = metrics["trajectory_mse"], self.update
             self.best_state = self._state_copy()

@@ -237,3 +237,23 @@ def test_patience_stops_after_validations_without_improvement(data):
     assert [row["update"] for row in result.history] == [0, 10, 20]
     with pytest.raises(ValueError, match="patience"):
         training(patience=0)
+
+
+def test_keep_last_returns_and_saves_the_final_weights(data, tmp_path):
+    train, test = data
+    first = train_model(train, test, MODEL, training(n_updates=300, eval_every=100), progress=False)
+    # A step size this large makes a converged warm start worse: "best" would return update 0's weights.
+    config = training(n_updates=40, eval_every=20, learning_rate=1.0, keep="last")
+    result = Trainer(train, test, MODEL, config, warm_start=first.model).fit(tmp_path / "run", progress=False)
+    assert [row["update"] for row in result.history] == [0, 20, 40]
+    assert result.history[-1]["trajectory_mse"] > result.history[0]["trajectory_mse"]
+    assert result.best_update == 40 and result.best is result.final
+    saved, _ = load_model(tmp_path / "run" / "model.pt")
+    final = result.model.state_dict()
+    for name, value in saved.state_dict().items():
+        assert torch.equal(value, final[name]), name
+    assert TrainingConfig.from_dict(config.to_dict()).keep == "last" and "keep" not in training().to_dict()
+    with pytest.raises(ValueError, match="patience=None with keep='last'"):
+        training(keep="last", patience=2)
+    with pytest.raises(ValueError, match="keep must be one of 'best', 'last'"):
+        training(keep="final")
