@@ -290,6 +290,10 @@ def _cmd_learn(args: argparse.Namespace) -> int:
         )
     if args.optimism_rounds:
         config = config.replace(uncertainty_penalty_by_round=(-abs(args.optimism),) * args.optimism_rounds)
+    if args.keep == "last":
+        training = config.resolved().training
+        assert training is not None
+        config = config.replace(training=training.replace(keep="last", patience=None))
     if args.step_s is not None:
         if args.control_dt is not None and args.control_dt != args.step_s:
             raise ValueError(
@@ -474,6 +478,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes-per-round", type=int, help="MPC episodes between trainings (default 1)")
     p.add_argument("--updates-per-round", type=int, help="gradient updates per training (default 4000)")
     p.add_argument("--warm-start", action="store_true", help="continue from the previous round's weights")
+    p.add_argument(
+        "--keep",
+        choices=["best", "last"],
+        default="best",
+        help="each round's model: the best validation, stopping early (default), or the final weights of all updates",
+    )
     p.add_argument("--uncertainty-penalty", type=float, help="planner lambda: > 0 pessimistic, < 0 optimistic")
     p.add_argument("--optimism", type=float, default=0.0, help="lambda magnitude of the optimistic first rounds")
     p.add_argument("--optimism-rounds", type=int, default=0, help="MPC rounds planned with -|--optimism|")

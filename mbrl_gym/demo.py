@@ -56,7 +56,7 @@ class DemoConfig(JsonConfig):
     sac_timesteps: int = 6000
     n_snapshots: int = 3
     episodes_per_snapshot: int = 4
-    model_updates: int = 1500
+    model_updates: int = 2000
     multi_step_horizon: int | None = None
     n_members: int = 5
     n_particles: int = 100

@@ -230,6 +230,18 @@ def test_one_time_step_sets_the_control_replan_and_model_steps(tmp_path):
     assert agent.control_dt == 0.02 and agent.model.dt == 0.02
 
 
+def test_learn_keep_last_trains_every_update_and_keeps_the_final_weights(tmp_path):
+    from mbrl_gym.cli import main
+
+    out = tmp_path / "run"
+    args = ["learn", "--task", TASK, "--timesteps", "30", "--time-limit-s", "0.3", "--updates-per-round", "20"]
+    assert main([*args, "--keep", "last", "--out", str(out), "--no-progress", "--threads", "1"]) == 0
+    state = json.loads((out / "agent_state.json").read_text())
+    assert [(r["model_updates"], r["model_best_update"]) for r in state["rounds"]] == [(20, 20)]
+    saved = json.loads((out / "config.json").read_text())["agent"]["training"]
+    assert saved["keep"] == "last" and saved["patience"] is None
+
+
 def test_learn_step_s_conflicting_with_control_dt_is_named(tmp_path, capsys):
     from mbrl_gym.cli import main
 
