@@ -30,7 +30,7 @@ def _in_tmp(tmp_path, monkeypatch):
 
 def test_every_example_has_a_smoke_test():
     tested = {"mpc_true_model", "collect_dataset", "train_and_plan", "model_learning_wrapper", "dyna_learned_env"}
-    tested |= {"terminal_value_cartpole", "distill_cartpole", "uncertainty_penalty_cartpole"}
+    tested |= {"terminal_value_cartpole", "distill_cartpole", "uncertainty_penalty_cartpole", "compare_learning_runs"}
     scripts = {p.stem for p in EXAMPLES.glob("*.py") if not p.stem.startswith("torchrl_")}
     assert scripts <= tested, f"examples without a smoke test: {sorted(scripts - tested)}"
 
@@ -128,3 +128,30 @@ def test_uncertainty_penalty_cartpole(tmp_path):
     result = load_example("uncertainty_penalty_cartpole").main([*args, "--n-particles", "8", "--out", "pen"])
     assert [row["uncertainty_penalty"] for row in result["rows"]] == [0.0, 2.0]
     assert all(len(row["task_scores"]) == 2 and 0 <= row["mean"] <= 1000 for row in result["rows"])
+
+
+def test_compare_learning_runs(tmp_path):
+    from mbrl_gym.agents import AgentConfig, MPCAgent
+    from mbrl_gym.models import ModelConfig
+    from mbrl_gym.planning import planner_preset
+
+    runs = []
+    for seed in (0, 1):
+        config = AgentConfig(
+            task="cartpole-swingup",
+            time_limit_s=0.2,
+            updates_per_round=5,
+            validation_block_s=0.05,
+            model=ModelConfig(hidden_sizes=(16,), n_members=2),
+            planner=planner_preset("cartpole-swingup", n_particles=8, horizon_s=0.1),
+            seed=seed,
+        )
+        agent = MPCAgent("cartpole-swingup", config, out_dir=tmp_path / f"run{seed}", verbose=0)
+        agent.learn(40)
+        runs.append(([e.metadata["task_score"] for e in agent.episodes], f"loop=run{seed}"))
+    example = load_example("compare_learning_runs")
+    result = example.main([runs[0][1], runs[1][1], "--reference", "true=500", "--out", "curves.png"])
+    assert result["scores"]["loop"] == [runs[0][0], runs[1][0]]
+    assert (tmp_path / "curves.png").stat().st_size > 0
+    with pytest.raises(FileNotFoundError, match="no episodes/ folder"):
+        example.main(["x=nowhere"])
