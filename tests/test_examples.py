@@ -109,20 +109,26 @@ def test_distill_cartpole(tiny_model, tmp_path):
     assert Path(report["student_path"]).is_file() and (tmp_path / "d" / "results.json").is_file()
 
 
-def test_uncertainty_penalty_cartpole(tmp_path):
+def tiny_agent(out_dir, seconds, updates, seed=0):
+    """An MPCAgent on cartpole with a one-layer two-member ensemble and an 8-particle planner."""
     from mbrl_gym.agents import AgentConfig, MPCAgent
     from mbrl_gym.models import ModelConfig
     from mbrl_gym.planning import planner_preset
 
     config = AgentConfig(
         task="cartpole-swingup",
-        time_limit_s=0.3,
-        updates_per_round=10,
-        validation_block_s=0.1,
+        time_limit_s=seconds,
+        updates_per_round=updates,
+        validation_block_s=seconds / 4,
         model=ModelConfig(hidden_sizes=(16,), n_members=2),
         planner=planner_preset("cartpole-swingup", n_particles=8, horizon_s=0.1),
+        seed=seed,
     )
-    MPCAgent("cartpole-swingup", config, out_dir=tmp_path / "agent", verbose=0).learn(30)
+    return MPCAgent("cartpole-swingup", config, out_dir=out_dir, verbose=0)
+
+
+def test_uncertainty_penalty_cartpole(tmp_path):
+    tiny_agent(tmp_path / "agent", seconds=0.3, updates=10).learn(30)
     model = tmp_path / "agent" / "rounds" / "round_000" / "model"
     args = ["--model", str(model), "--penalties", "0", "2", "--episodes", "2", "--time-limit-s", "0.2"]
     result = load_example("uncertainty_penalty_cartpole").main([*args, "--n-particles", "8", "--out", "pen"])
@@ -131,22 +137,9 @@ def test_uncertainty_penalty_cartpole(tmp_path):
 
 
 def test_compare_learning_runs(tmp_path):
-    from mbrl_gym.agents import AgentConfig, MPCAgent
-    from mbrl_gym.models import ModelConfig
-    from mbrl_gym.planning import planner_preset
-
     runs = []
     for seed in (0, 1):
-        config = AgentConfig(
-            task="cartpole-swingup",
-            time_limit_s=0.2,
-            updates_per_round=5,
-            validation_block_s=0.05,
-            model=ModelConfig(hidden_sizes=(16,), n_members=2),
-            planner=planner_preset("cartpole-swingup", n_particles=8, horizon_s=0.1),
-            seed=seed,
-        )
-        agent = MPCAgent("cartpole-swingup", config, out_dir=tmp_path / f"run{seed}", verbose=0)
+        agent = tiny_agent(tmp_path / f"run{seed}", seconds=0.2, updates=5, seed=seed)
         agent.learn(40)
         runs.append(([e.metadata["task_score"] for e in agent.episodes], f"loop=run{seed}"))
     example = load_example("compare_learning_runs")
