@@ -39,6 +39,7 @@ from mbrl_gym.common.config import JsonConfig
 from mbrl_gym.common.io import atomic_write_bytes
 from mbrl_gym.common.run_folder import RunFolder
 from mbrl_gym.data.rollout import Predictor, record_episode
+from mbrl_gym.data.wrappers import derive_seed
 from mbrl_gym.models.ensemble import Standardizer
 from mbrl_gym.planning.mpc_policy import MPCPolicy
 
@@ -306,7 +307,7 @@ class _Student:
             self.standardizer.fit(x)
             self.fitted = True
         x = self.standardizer.normalize(x)
-        generator = torch.Generator().manual_seed(_derived_seed(config.seed, iteration, candidate, 0))
+        generator = torch.Generator().manual_seed(derive_seed(config.seed, iteration, candidate, 0))
         self.net.train()
         updates, epoch_loss = 0, float("nan")
         for _ in range(config.epochs):
@@ -754,7 +755,7 @@ def _iteration(
         if k > 0:  # a fresh network; candidate 0 is the warm-started one (at iteration 0, SB3's own init)
             if warm is not None:
                 student.load_state(warm)
-            student.reinit(_derived_seed(config.seed, iteration, k, 1))
+            student.reinit(derive_seed(config.seed, iteration, k, 1))
         loss, updates = student.fit(observations, actions, config, iteration, writer if k == 0 else None, step, k)
         scores = _evaluate(student.model, env, config)
         mean = float(np.mean(scores)) if scores else -math.inf
@@ -785,11 +786,6 @@ def _iteration(
     if bar is not None:
         bar.set_postfix(iteration=iteration, student=f"{row['student_score'] or float('nan'):.1f}")
     return row
-
-
-def _derived_seed(*parts: int) -> int:
-    """A 63-bit seed from integers (seed, iteration, candidate, purpose), distinct for distinct tuples."""
-    return int(np.random.SeedSequence([int(p) for p in parts]).generate_state(2, dtype=np.uint64)[0] >> np.uint64(1))
 
 
 def _iteration_dir(folder: RunFolder, iteration: int) -> Path:
