@@ -65,6 +65,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--collect-seconds", type=float, default=4.0, help="length of each DAgger episode in s")
     parser.add_argument("--candidates", type=int, default=4, help="students fitted per iteration, the best kept")
     parser.add_argument("--epochs", type=int, default=200, help="passes over the data per fit")
+    parser.add_argument(
+        "--teacher-noise", type=float, default=0.0, help="noise on the teacher's executed actions (DART), half ranges"
+    )
     parser.add_argument("--eval-episodes", type=int, default=3, help="episodes of the student and of the teacher")
     parser.add_argument("--seconds", type=float, default=10.0, help="episode length in s (the task's is 10)")
     parser.add_argument("--particles", type=int, help="CEM particles (default: Table 1's 200)")
@@ -89,6 +92,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         collect_steps=max(1, round(args.collect_seconds / 0.01)),
         candidates=args.candidates,
         epochs=args.epochs,
+        teacher_noise=args.teacher_noise,
         seed=args.seed,
     )
     started = time.perf_counter()

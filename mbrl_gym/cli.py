@@ -329,6 +329,7 @@ def _cmd_distill(args: argparse.Namespace) -> int:
         "bc_episodes": args.bc_episodes,
         "episodes_per_iteration": args.episodes_per_iteration,
         "eval_episodes": args.eval_episodes,
+        "teacher_noise": args.teacher_noise,
     }
     config = DistillConfig(seed=args.seed, **{k: v for k, v in fields.items() if v is not None})
     out = _check_out(args.out)
@@ -501,10 +502,15 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("distill", help="distil an agent's MPC into a fast SB3 policy (behaviour cloning + DAgger)")
     p.add_argument("--agent", required=True, help="a saved MPCAgent (.zip) or an agent's run folder")
     p.add_argument("--out", required=True, help="run folder; reruns resume, another config is refused")
-    p.add_argument("--iterations", type=int, help="DAgger iterations after the first fit (default 4)")
+    p.add_argument("--iterations", type=int, help="DAgger iterations after the first fit (default 2)")
     p.add_argument("--bc-episodes", type=int, help="teacher episodes labelled for the first fit (default 2)")
     p.add_argument("--episodes-per-iteration", type=int, help="episodes labelled per DAgger iteration (default 1)")
-    p.add_argument("--eval-episodes", type=int, help="student episodes scored after each fit (default 2)")
+    p.add_argument("--eval-episodes", type=int, help="student episodes scored after each fit (default 5)")
+    p.add_argument(
+        "--teacher-noise",
+        type=float,
+        help="std of noise on the teacher's executed actions, in half action ranges; labels stay clean (default 0)",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, help=THREADS_HELP)
     p.add_argument("--no-progress", action="store_true")

@@ -4,7 +4,9 @@ Notes 3.4 ("Distillation"): the planner's decisions on the states it visits are 
 network fitted to them by behaviour cloning acts without planning. A cloned policy drifts off the
 teacher's states, where it was never taught, so DAgger lets the student (mixed with the teacher, with
 a probability ``beta`` that decays) act, has the teacher label every state the student visited, adds
-those labels to the data and fits the student again.
+those labels to the data and fits the student again. ``DistillConfig.teacher_noise`` is the other
+remedy (DART): the teacher's executed actions are perturbed, its labels are not, so its data already
+hold the states next to its own path and the actions that lead back to it.
 
 The student is the actor of an SB3 ``TD3`` (a deterministic MLP squashed by tanh to [-1, 1], which
 ``predict`` maps to the env's bounds), so ``TD3.load(path).predict(obs, deterministic=True)`` runs it
@@ -126,9 +128,15 @@ class DistillConfig(JsonConfig):
             ``"last"``, the last. Training always continues from the last. Without ``eval_episodes``: the last.
         timing_observations: observations (the last collected episode's first ones) on which the student's
             and the teacher's ``predict`` are timed at the end; 0 skips the timing.
-        seed: seeds the student's initial weights, its minibatches, the beta coin flips, the collection
-            episodes' reset seeds (``seed + 1000 * iteration + episode``) and an ``MPCPolicy`` teacher's
-            sampling per episode.
+        teacher_noise: standard deviation of Gaussian noise added to the teacher's action wherever it is the one
+            executed (every step of the BC episodes, the ``beta`` share of DAgger's), in units of half the action
+            range (the student's [-1, 1] scale), clipped to the bounds; the label stays the teacher's clean action
+            (DART, Laskey et al. 2017). 0 (the default) executes the teacher's actions as they are. With noise the
+            collected episodes' scores (``teacher_scores`` in the summary) are the noisy teacher's, not the
+            teacher's.
+        seed: seeds the student's initial weights, its minibatches, the beta coin flips, the teacher noise, the
+            collection episodes' reset seeds (``seed + 1000 * iteration + episode``) and an ``MPCPolicy``
+            teacher's sampling per episode.
     """
 
     iterations: int = 2
@@ -146,10 +154,13 @@ class DistillConfig(JsonConfig):
     timing_observations: int = 100
     candidates: int = 4
     keep: Literal["best", "last"] = "best"
+    teacher_noise: float = 0.0
     seed: int = 0
 
     def _validate(self) -> None:
         name = type(self).__name__
+        if self.teacher_noise < 0:
+            raise ValueError(f"{name}.teacher_noise must be >= 0 (a standard deviation), got {self.teacher_noise}")
         for counted in ("iterations", "eval_episodes", "timing_observations", "bc_episodes"):
             if getattr(self, counted) < 0:
                 raise ValueError(f"{name}.{counted} must be >= 0, got {getattr(self, counted)}")
@@ -172,6 +183,14 @@ class DistillConfig(JsonConfig):
                 raise ValueError(f"{name}.{probability} must be in [0, 1], got {getattr(self, probability)}")
         if self.seed < 0 or self.eval_seed < 0:
             raise ValueError(f"{name}.seed and {name}.eval_seed must be >= 0 (reset seeds), got {self.seed}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """The fields as a dict; ``teacher_noise`` only where it is not 0 (it came later), so the folders of runs
+        made before it still resume."""
+        fields = super().to_dict()
+        if fields["teacher_noise"] == 0:
+            del fields["teacher_noise"]
+        return fields
 
     def beta(self, iteration: int) -> float:
         """Probability that the teacher's action is executed at a step of ``iteration`` (0: BC, the teacher)."""
@@ -364,10 +383,21 @@ class _Student:
 
 class _Labeller:
     """The policy that acts while collecting: asks the teacher at every step (its label), and executes the
-    teacher's action with probability ``beta``, else the student's."""
+    teacher's action (plus ``noise`` x half the range, from its own generator ``noise_rng``) with probability
+    ``beta``, else the student's."""
 
-    def __init__(self, teacher: Predictor, student: TD3 | None, beta: float, rng: np.random.Generator, env: gym.Env):
+    def __init__(
+        self,
+        teacher: Predictor,
+        student: TD3 | None,
+        beta: float,
+        rng: np.random.Generator,
+        env: gym.Env,
+        noise: float = 0.0,
+        noise_rng: np.random.Generator | None = None,
+    ):
         self.teacher, self.student, self.beta, self.rng = teacher, student, beta, rng
+        self.noise, self.noise_rng = noise, noise_rng or np.random.default_rng(0)
         space = env.action_space
         self.shape: tuple[int, ...] = tuple(space.shape or ())
         self.low, self.high = space.low, space.high  # type: ignore[attr-defined]
@@ -383,6 +413,9 @@ class _Labeller:
         self.observations.append(np.asarray(observation, dtype=np.float32).copy())
         self.labels.append(label)
         action = label
+        if self.noise > 0:  # drawn at every step, executed or not, so the draws do not depend on the coins
+            perturbed = label + self.noise * 0.5 * (self.high - self.low) * self.noise_rng.standard_normal(self.shape)
+            action = np.clip(perturbed, self.low, self.high).astype(np.float32)
         if self.student is not None:
             student, _ = self.student.predict(observation, deterministic=True)
             student = np.asarray(student, dtype=np.float32).reshape(self.shape)
@@ -441,7 +474,9 @@ def _collect(
     scores = []
     for j in range(n_episodes):
         seed = config.episode_seed(iteration, j)
-        labeller = _Labeller(teacher, student, beta, np.random.default_rng([config.seed, iteration, j]), env)
+        coins = np.random.default_rng([config.seed, iteration, j])
+        noise = np.random.default_rng([config.seed, iteration, j, 1])
+        labeller = _Labeller(teacher, student, beta, coins, env, config.teacher_noise, noise)
         _reseed_teacher(teacher, seed)
         acting = env
         if iteration > 0 and config.collect_steps is not None:
@@ -850,8 +885,10 @@ def _summary(history: list[dict[str, Any]], config: DistillConfig) -> dict[str, 
         selected = _selected(history, config)
         summary["selected_iteration"] = selected
         summary["selected_student_score"] = history[selected]["student_score"]
-    # Iteration 0's collected episodes (where it collected) are the teacher acting alone: its score, for free.
+    # Iteration 0's collected episodes (where it collected) are the teacher acting alone: its score, for free
+    # (with teacher_noise, the noisy teacher's).
     if history and history[0]["collected_scores"]:
         summary["teacher_scores"] = history[0]["collected_scores"]
         summary["teacher_score"] = float(np.mean(history[0]["collected_scores"]))
+        summary["teacher_noise"] = config.teacher_noise
     return summary

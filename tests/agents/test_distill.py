@@ -354,3 +354,44 @@ def test_the_best_of_the_candidates_is_kept(monkeypatch):
         torch.testing.assert_close(a, b, rtol=0, atol=0)
     with pytest.raises(ValueError, match=r"candidates = 3 needs eval_episodes >= 1"):
         config.replace(eval_episodes=0)
+
+
+class ActionRecorder(gym.Wrapper):
+    """Keeps every action the env was stepped with."""
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        self.actions: list[np.ndarray] = []
+
+    def step(self, action):
+        self.actions.append(np.asarray(action, dtype=np.float64).copy())
+        return self.env.step(action)
+
+
+def test_teacher_noise_perturbs_the_executed_actions_not_the_labels():
+    # Bounds [0, 4]: the noise is in units of half the range (2), so 0.05 is a 0.1 standard deviation here.
+    env = ActionRecorder(
+        gym.wrappers.RescaleAction(make_env(), min_action=np.zeros(1, np.float32), max_action=np.full(1, 4, np.float32))
+    )
+    teacher = LinearTeacher(offset=2.0, scale=0.5, low=0.0, high=4.0)
+    config = FAST.replace(iterations=0, epochs=1, eval_episodes=0, bc_episodes=4, teacher_noise=0.05)
+    result = distill(teacher, env, config, progress=False)
+    executed = np.concatenate(env.actions[: 4 * 50])[:, None]  # the collection's steps come first
+    # The labels are the clean law at the visited states; the executed actions are off it by the noise.
+    np.testing.assert_allclose(result.actions, teacher.action(result.observations), atol=1e-6)
+    deviation = (executed - result.actions).ravel()
+    assert 0.08 < deviation.std() < 0.12 and abs(deviation.mean()) < 0.03, (deviation.mean(), deviation.std())
+    # So the visited states leave the teacher's own path from the same seed.
+    assert np.abs(result.observations[:50] - teacher_states(teacher, env, config.episode_seed(0, 0))).max() > 1e-3
+    assert result.summary["teacher_noise"] == 0.05
+    # Seeded: the same config draws the same noise.
+    again = distill(teacher, env, config, progress=False)
+    np.testing.assert_array_equal(again.observations, result.observations)
+
+
+def test_teacher_noise_is_recorded_only_where_set():
+    assert "teacher_noise" not in DistillConfig().to_dict()  # folders of runs made before it still resume
+    assert DistillConfig(teacher_noise=0.2).to_dict()["teacher_noise"] == 0.2
+    assert DistillConfig.from_dict(DistillConfig(teacher_noise=0.2).to_dict()).teacher_noise == 0.2
+    with pytest.raises(ValueError, match="teacher_noise must be >= 0"):
+        DistillConfig(teacher_noise=-0.1)
