@@ -275,6 +275,7 @@ def _cmd_learn(args: argparse.Namespace) -> int:
         "initial_episodes": args.initial_episodes,
         "episodes_per_round": args.episodes_per_round,
         "updates_per_round": args.updates_per_round,
+        "validation_every": args.validation_every,
         "control_dt": args.control_dt,
         "time_limit_s": args.time_limit_s,
     }
@@ -478,6 +479,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--initial-episodes", type=int, help="random episodes before the first model (default 1)")
     p.add_argument("--episodes-per-round", type=int, help="MPC episodes between trainings (default 1)")
     p.add_argument("--updates-per-round", type=int, help="gradient updates per training (default 4000)")
+    p.add_argument(
+        "--validation-every",
+        type=int,
+        help="hold out one in N 1 s blocks for validation (default 5); 0: train on all data, keep the final weights",
+    )
     p.add_argument("--warm-start", action="store_true", help="continue from the previous round's weights")
     p.add_argument(
         "--keep",

@@ -8,8 +8,9 @@ it acts with ``MPCPolicy`` over ``LearnedDynamics``. One round of ``learn``:
 1. act: ``episodes_per_round`` episodes in the real environment with MPC on the current model (the
    first round acts at random, or starts from a given dataset instead);
 2. keep: append them to the agent's data (episode files, and the Minari dataset rewritten whole);
-3. fit: retrain the ensemble on all data so far, from the previous round's weights, validating on
-   blocks held out of every episode, and keep the best validation's model.
+3. fit: retrain the ensemble on all data so far (a fresh one, or from the previous round's weights with
+   ``warm_start``), validating on blocks held out of every episode and keeping the best validation's
+   model, or with ``validation_every = 0`` training on everything and keeping the final weights.
 
 Every episode has its own environment and planner seeds and every round its own training seed, all
 drawn from ``AgentConfig.seed``; with ``out_dir`` each finished episode and each training's
@@ -47,7 +48,7 @@ from mbrl_gym.models.checkpoint import load_model, model_bytes
 from mbrl_gym.models.config import ModelConfig, TrainingConfig, model_preset
 from mbrl_gym.models.data import Trajectories
 from mbrl_gym.models.ensemble import DynamicsEnsemble
-from mbrl_gym.models.trainer import FitResult, Trainer
+from mbrl_gym.models.trainer import FitResult, Trainer, evaluate_model
 from mbrl_gym.planning.config import PlannerConfig, planner_preset
 from mbrl_gym.planning.learned import LearnedDynamics
 from mbrl_gym.planning.mpc_policy import MPCPolicy
@@ -75,7 +76,12 @@ class AgentConfig(JsonConfig):
             0.066 validation trajectory MSE where a fresh one on the same data reached 0.025; docs/results.md).
         validation_block_s: the validation set is every ``validation_every``-th block of this many seconds
             of every episode (``Trajectories.holdout_blocks``).
-        validation_every: one in how many blocks is held out.
+        validation_every: one in how many blocks is held out; 0 holds out nothing: every round trains on all
+            its data for ``updates_per_round`` updates and keeps the final weights (the training config then
+            needs ``keep="last"`` and no patience; the default one gets them), and the validation metrics the
+            trainer logs are measured on the training data. Either way each round also reports
+            ``newest_trajectory_mse``: the previous model's error on the episodes it just planned, data it
+            never trained on.
         model: the ensemble; default Table 1's deterministic model of the task.
         training: each round's optimisation; default Table 1's with the multi-step horizon capped at 5
             (the loop retrains every round: H = 5 costs a quarter of cartpole's H = 20, and the paper's
@@ -113,8 +119,17 @@ class AgentConfig(JsonConfig):
                 raise ValueError(f"AgentConfig.{name} must be >= 1, got {getattr(self, name)}")
         if self.initial_episodes < 0:
             raise ValueError(f"AgentConfig.initial_episodes must be >= 0, got {self.initial_episodes}")
-        if self.validation_every < 2:
-            raise ValueError(f"AgentConfig.validation_every must be >= 2 blocks, got {self.validation_every}")
+        if self.validation_every < 2 and self.validation_every != 0:
+            raise ValueError(
+                f"AgentConfig.validation_every must be >= 2 blocks, or 0 to hold none out, got {self.validation_every}"
+            )
+        training = self.training
+        if self.validation_every == 0 and training is not None and (training.keep != "last" or training.patience):
+            raise ValueError(
+                "AgentConfig.validation_every = 0 holds out no data, so there is no validation to choose a model or "
+                f"stop by: give a training config with keep='last' and patience=None (got keep={training.keep!r}, "
+                f"patience={training.patience})"
+            )
         self._require_positive_seconds("validation_block_s", "control_dt", "time_limit_s")
         if self.seed < 0:
             raise ValueError(f"AgentConfig.seed must be >= 0, got {self.seed}")
@@ -131,6 +146,8 @@ class AgentConfig(JsonConfig):
             training = training.replace(
                 multi_step_horizon=min(training.multi_step_horizon, 5), eval_every=500, patience=2
             )
+            if self.validation_every == 0:
+                training = training.replace(patience=None, keep="last")
         return self.replace(
             model=model if self.model is None else self.model,
             training=(training if self.training is None else self.training).replace(n_updates=self.updates_per_round),
@@ -469,10 +486,14 @@ class MPCAgent:
             [e.actions.astype(np.float32) for e in self.episodes],
             self.control_dt,
         )
-        # Episodes shorter than validation_every blocks (short runs) get shorter blocks, so each still has one.
-        longest = max(len(e) for e in self.episodes)
-        block = max(1, min(round(config.validation_block_s / self.control_dt), longest // config.validation_every))
-        train, test = data.holdout_blocks(block, config.validation_every)
+        newest = self._newest_episodes_mse(round_index)  # before training: the model that planned them
+        if config.validation_every == 0:
+            train = test = data
+        else:
+            # Episodes shorter than validation_every blocks (short runs) get shorter blocks, so each still has one.
+            longest = max(len(e) for e in self.episodes)
+            block = max(1, min(round(config.validation_block_s / self.control_dt), longest // config.validation_every))
+            train, test = data.holdout_blocks(block, config.validation_every)
         training = config.training.replace(seed=derive_seed(config.seed, _TRAINING_STREAM, round_index) % 2**31)
         warm = self.model if config.warm_start else None
         trainer = Trainer(train, test, config.model, training, warm_start=warm)
@@ -488,11 +509,23 @@ class MPCAgent:
         fit = trainer.fit(out, meta, progress=self.progress)
         self._set_model(fit.model)
         row = self._round_row(round_index, fit, time.perf_counter() - started)
+        row["newest_trajectory_mse"] = newest
         self.rounds.append(row)
         if self.folder is not None:
             self._write_state()
         self._log_round(row, dump=(len(self.rounds) % max(1, log_interval) == 0))
         return fit
+
+    def _newest_episodes_mse(self, round_index: int) -> float | None:
+        """The current model's trajectory MSE on the episodes acted in ``round_index`` (the ones it planned and
+        was never trained on); None before the first model."""
+        acted = [e for e in self.episodes if e.metadata.get("round") == round_index and "source" not in e.metadata]
+        if self.model is None or not acted or self.config.training is None:
+            return None
+        newest = Trajectories([e.observations for e in acted], [e.actions for e in acted], self.control_dt)
+        k = multiple_of(self.model.config.dt, self.control_dt) or 1
+        metrics = evaluate_model(self.model, newest.subsample(k), self.config.training.trajectory_horizon_s)
+        return float(metrics["trajectory_mse"])
 
     def _round_row(self, round_index: int, fit: FitResult, train_s: float) -> dict[str, Any]:
         acted = [e for e in self.episodes if e.metadata.get("round") == round_index]
@@ -692,6 +725,8 @@ class MPCAgent:
         if row["reward_discrepancy"]:
             log.record("mpc/reward_discrepancy", float(np.mean(row["reward_discrepancy"])))
         log.record("model/trajectory_mse", row["model_trajectory_mse"])
+        if row.get("newest_trajectory_mse") is not None:
+            log.record("model/newest_episodes_trajectory_mse", row["newest_trajectory_mse"])
         log.record("model/one_step_mse", row["model_one_step_mse"])
         log.record("model/updates", row["model_updates"])
         log.record("data/transitions", row["transitions"])

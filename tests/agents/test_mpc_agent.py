@@ -265,3 +265,34 @@ def test_distill_command_distils_the_agents_planner(trained, tmp_path, capsys):
     student = TD3.load(tmp_path / "student" / "student.zip")  # SB3 alone loads it and acts
     action, _ = student.predict(np.zeros(5, np.float32), deterministic=True)
     assert action.shape == (1,) and -1 <= float(action[0]) <= 1
+
+
+def test_each_round_reports_the_previous_models_error_on_the_episodes_it_planned(trained):
+    from mbrl_gym.models.checkpoint import load_model
+    from mbrl_gym.models.data import Trajectories
+    from mbrl_gym.models.trainer import evaluate_model
+
+    agent, out = trained
+    assert agent.rounds[0]["newest_trajectory_mse"] is None  # the random episode had no model behind it
+    for r in (1, 2):
+        planner_model, _ = load_model(out / "rounds" / f"round_{r - 1:03d}" / "model" / "model.pt")
+        planned = agent.episodes[r]  # round r's MPC episode, planned with round r - 1's model
+        newest = Trajectories([planned.observations], [planned.actions], agent.control_dt)
+        expected = evaluate_model(planner_model, newest, agent.config.training.trajectory_horizon_s)
+        assert agent.rounds[r]["newest_trajectory_mse"] == pytest.approx(expected["trajectory_mse"], rel=1e-6)
+
+
+def test_validation_every_zero_trains_on_all_data_and_keeps_the_final_weights(tmp_path):
+    from mbrl_gym.models.checkpoint import load_model
+
+    agent = MPCAgent(TASK, tiny(validation_every=0, updates_per_round=20), out_dir=tmp_path / "run", verbose=0)
+    assert agent.config.training.keep == "last" and agent.config.training.patience is None
+    agent.learn(100)
+    assert [(r["model_updates"], r["model_best_update"]) for r in agent.rounds] == [(20, 20), (20, 20)]
+    for r, transitions in ((0, 50), (1, 100)):  # every transition trained, none held out
+        _, meta = load_model(tmp_path / "run" / "rounds" / f"round_{r:03d}" / "model" / "model.pt")
+        assert meta["train_transitions"] == transitions and meta["test_transitions"] == transitions
+    with pytest.raises(ValueError, match="validation_every = 0 holds out no data"):
+        tiny(validation_every=0, training=agent.config.training.replace(keep="best", patience=2))
+    with pytest.raises(ValueError, match="or 0 to hold none out"):
+        tiny(validation_every=1)
