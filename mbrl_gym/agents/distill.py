@@ -696,19 +696,7 @@ def distill(
 
             writer = stack.enter_context(contextlib.closing(SummaryWriter(str(folder.path("tensorboard")))))
         if progress and len(history) < config.iterations + 1:
-            from tqdm.auto import tqdm
-
-            steps = getattr(env.unwrapped, "max_episode_steps", None)
-            total = None
-            if steps is not None:
-                dagger_steps = steps if config.collect_steps is None else min(steps, config.collect_steps)
-                total = (0 if initial_data is not None else config.bc_episodes) * steps + (
-                    config.iterations * config.episodes_per_iteration * dagger_steps
-                )
-            bar = stack.enter_context(tqdm(total=total, desc="distill", unit="step", mininterval=2))
-            if steps is not None:
-                finished = sum(len(d["observations"]) for d in datasets[1 if initial_data is not None else 0 :])
-                bar.update(finished)
+            bar = stack.enter_context(_progress_bar(env, config, initial_data is not None, datasets))
         actor_states: dict[int, dict[str, torch.Tensor]] = {}
         for iteration in range(len(history), config.iterations + 1):
             row = _iteration(iteration, teacher, env, config, student, initial_data, datasets, history, writer, bar)
@@ -721,27 +709,14 @@ def distill(
                 folder.write_json(SUMMARY_FILE, summary)
         selected = _selected(history, config)
         if selected != len(history) - 1:  # an earlier iteration's student is returned
-            if selected not in actor_states:  # finished before a resume: its saved student
-                assert folder is not None
-                from stable_baselines3 import TD3
-
-                saved = TD3.load(_iteration_dir(folder, selected) / STUDENT_FILE, device="cpu")
-                actor_states[selected] = saved.actor.state_dict()
-            model = build_student(env, config.hidden_sizes, config.seed)
-            model.actor.load_state_dict(actor_states[selected])
-            model.actor_target.load_state_dict(actor_states[selected])
+            model = _student_of(selected, actor_states, folder, env, config)
         # From the records, not the file: a kill between the last commit and its summary leaves the file behind.
         timings = summary.get("predict_timings")
         summary = _summary(history, config)
-        if timings is not None:  # measured by the run that finished (a rerun of a finished folder asks no teacher)
+        if timings is None:  # else measured by the run that finished (a rerun of a finished folder asks no teacher)
+            timings = _timings(model, teacher, datasets[-1], config)
+        if timings is not None:
             summary["predict_timings"] = timings
-        elif config.timing_observations > 0:
-            last = datasets[-1]
-            if "episode" in last:  # the last collected episode, from its first step: the teacher's warm start
-                last = {k: v[last["episode"] == last["episode"].max()] for k, v in last.items()}
-            observations = last["observations"][: config.timing_observations + 1]
-            if len(observations) >= 2:
-                summary["predict_timings"] = time_predict(model, teacher, observations).to_dict()
         path = None
         if folder is not None:
             folder.write_json(SUMMARY_FILE, summary)
@@ -750,6 +725,58 @@ def distill(
     observations = np.concatenate([d["observations"] for d in datasets])
     actions = np.concatenate([d["actions"] for d in datasets])
     return DistillResult(model, observations, actions, history, summary, path, selected)
+
+
+def _progress_bar(env: gym.Env, config: DistillConfig, has_initial: bool, datasets: list[dict[str, np.ndarray]]) -> Any:
+    """A tqdm bar over the steps the teacher labels, advanced past the finished iterations' (a resumed run)."""
+    from tqdm.auto import tqdm
+
+    steps = getattr(env.unwrapped, "max_episode_steps", None)
+    total = None
+    if steps is not None:
+        dagger_steps = steps if config.collect_steps is None else min(steps, config.collect_steps)
+        bc_steps = 0 if has_initial else config.bc_episodes * steps
+        total = bc_steps + config.iterations * config.episodes_per_iteration * dagger_steps
+    bar = tqdm(total=total, desc="distill", unit="step", mininterval=2)
+    if steps is not None:
+        bar.update(sum(len(d["observations"]) for d in datasets[1 if has_initial else 0 :]))
+    return bar
+
+
+def _student_of(
+    iteration: int,
+    actor_states: dict[int, dict[str, torch.Tensor]],
+    folder: RunFolder | None,
+    env: gym.Env,
+    config: DistillConfig,
+) -> TD3:
+    """The student after ``iteration``: from this run's copies of its actor, or (finished before a resume)
+    from its saved ``student.zip``."""
+    if iteration not in actor_states:
+        assert folder is not None, "an iteration this run did not finish was saved by an earlier one"
+        from stable_baselines3 import TD3
+
+        saved = TD3.load(_iteration_dir(folder, iteration) / STUDENT_FILE, device="cpu")
+        actor_states[iteration] = saved.actor.state_dict()
+    model = build_student(env, config.hidden_sizes, config.seed)
+    model.actor.load_state_dict(actor_states[iteration])
+    model.actor_target.load_state_dict(actor_states[iteration])
+    return model
+
+
+def _timings(
+    student: TD3, teacher: Predictor, last: dict[str, np.ndarray], config: DistillConfig
+) -> dict[str, float] | None:
+    """``time_predict`` of student and teacher on the first states of the last collected episode (where the
+    teacher's warm start is an episode's), or None where there are too few or none are asked for."""
+    if config.timing_observations == 0:
+        return None
+    if "episode" in last:
+        last = {k: v[last["episode"] == last["episode"].max()] for k, v in last.items()}
+    observations = last["observations"][: config.timing_observations + 1]
+    if len(observations) < 2:
+        return None
+    return time_predict(student, teacher, observations).to_dict()
 
 
 def _iteration(
