@@ -123,13 +123,14 @@ class AgentConfig(JsonConfig):
             raise ValueError(
                 f"AgentConfig.validation_every must be >= 2 blocks, or 0 to hold none out, got {self.validation_every}"
             )
-        training = self.training
-        if self.validation_every == 0 and training is not None and (training.keep != "last" or training.patience):
-            raise ValueError(
-                "AgentConfig.validation_every = 0 holds out no data, so there is no validation to choose a model or "
-                f"stop by: give a training config with keep='last' and patience=None (got keep={training.keep!r}, "
-                f"patience={training.patience})"
-            )
+        if self.validation_every == 0 and self.training is not None:
+            keep, patience = self.training.keep, self.training.patience
+            if keep != "last" or patience is not None:
+                raise ValueError(
+                    "AgentConfig.validation_every = 0 holds out no data, so there is no validation to choose a model "
+                    f"or stop by: give a training config with keep='last' and patience=None (got keep={keep!r}, "
+                    f"patience={patience})"
+                )
         self._require_positive_seconds("validation_block_s", "control_dt", "time_limit_s")
         if self.seed < 0:
             raise ValueError(f"AgentConfig.seed must be >= 0, got {self.seed}")
