@@ -393,11 +393,11 @@ class _Labeller:
         beta: float,
         rng: np.random.Generator,
         env: gym.Env,
-        noise: float = 0.0,
-        noise_rng: np.random.Generator | None = None,
+        noise: float,
+        noise_rng: np.random.Generator,
     ):
         self.teacher, self.student, self.beta, self.rng = teacher, student, beta, rng
-        self.noise, self.noise_rng = noise, noise_rng or np.random.default_rng(0)
+        self.noise, self.noise_rng = noise, noise_rng
         space = env.action_space
         self.shape: tuple[int, ...] = tuple(space.shape or ())
         self.low, self.high = space.low, space.high  # type: ignore[attr-defined]
