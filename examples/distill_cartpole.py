@@ -68,6 +68,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument(
         "--teacher-noise", type=float, default=0.0, help="noise on the teacher's executed actions (DART), half ranges"
     )
+    parser.add_argument(
+        "--clean-bc-episodes", type=int, default=0, help="the first BC episodes without --teacher-noise (default 0)"
+    )
     parser.add_argument("--eval-episodes", type=int, default=3, help="episodes of the student and of the teacher")
     parser.add_argument("--seconds", type=float, default=10.0, help="episode length in s (the task's is 10)")
     parser.add_argument("--particles", type=int, help="CEM particles (default: Table 1's 200)")
@@ -93,6 +96,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         candidates=args.candidates,
         epochs=args.epochs,
         teacher_noise=args.teacher_noise,
+        clean_bc_episodes=args.clean_bc_episodes,
         seed=args.seed,
     )
     started = time.perf_counter()

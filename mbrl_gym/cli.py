@@ -331,6 +331,7 @@ def _cmd_distill(args: argparse.Namespace) -> int:
         "episodes_per_iteration": args.episodes_per_iteration,
         "eval_episodes": args.eval_episodes,
         "teacher_noise": args.teacher_noise,
+        "clean_bc_episodes": args.clean_bc_episodes,
     }
     config = DistillConfig(seed=args.seed, **{k: v for k, v in fields.items() if v is not None})
     out = _check_out(args.out)
@@ -516,6 +517,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--teacher-noise",
         type=float,
         help="std of noise on the teacher's executed actions, in half action ranges; labels stay clean (default 0)",
+    )
+    p.add_argument(
+        "--clean-bc-episodes",
+        type=int,
+        help="the first BC episodes that run without --teacher-noise (default 0: all noisy)",
     )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, help=THREADS_HELP)

@@ -395,3 +395,34 @@ def test_teacher_noise_is_recorded_only_where_set():
     assert DistillConfig.from_dict(DistillConfig(teacher_noise=0.2).to_dict()).teacher_noise == 0.2
     with pytest.raises(ValueError, match="teacher_noise must be >= 0"):
         DistillConfig(teacher_noise=-0.1)
+
+
+def test_clean_bc_episodes_run_the_first_bc_episodes_without_the_noise():
+    env = ActionRecorder(make_env())
+    teacher = LinearTeacher()
+    noisy = FAST.replace(iterations=0, epochs=1, eval_episodes=0, bc_episodes=4, teacher_noise=0.05)
+    mixed = noisy.replace(clean_bc_episodes=2)
+    all_noisy = distill(teacher, env, noisy, progress=False)
+    env.actions.clear()
+    result = distill(teacher, env, mixed, progress=False)
+    executed = np.concatenate(env.actions[: 4 * 50])[:, None]
+    np.testing.assert_allclose(result.actions, teacher.action(result.observations), atol=1e-6)
+    # Episodes 0 and 1 are the teacher's own (executed = label, its states from the seed), 2 and 3 carry the noise.
+    np.testing.assert_allclose(executed[:100], result.actions[:100], atol=1e-6)
+    assert np.abs(executed[100:] - result.actions[100:]).std() > 0.03
+    for j in (0, 1):
+        own = teacher_states(teacher, env, mixed.episode_seed(0, j))
+        np.testing.assert_allclose(result.observations[50 * j : 50 * (j + 1)], own, atol=1e-6)
+    # The noisy episodes are the ones the all-noisy run collected (each episode has its own noise stream).
+    np.testing.assert_array_equal(result.observations[100:], all_noisy.observations[100:])
+    assert result.summary["clean_bc_episodes"] == 2
+    assert mixed.to_dict()["clean_bc_episodes"] == 2 and "clean_bc_episodes" not in noisy.to_dict()
+
+
+def test_clean_bc_episodes_errors_name_the_fix():
+    with pytest.raises(ValueError, match="needs teacher_noise > 0"):
+        DistillConfig(clean_bc_episodes=1)
+    with pytest.raises(ValueError, match="more than bc_episodes"):
+        DistillConfig(teacher_noise=0.1, bc_episodes=2, clean_bc_episodes=3)
+    with pytest.raises(ValueError, match="clean_bc_episodes must be >= 0"):
+        DistillConfig(teacher_noise=0.1, clean_bc_episodes=-1)
