@@ -31,6 +31,7 @@ def _in_tmp(tmp_path, monkeypatch):
 def test_every_example_has_a_smoke_test():
     tested = {"mpc_true_model", "collect_dataset", "train_and_plan", "model_learning_wrapper", "dyna_learned_env"}
     tested |= {"terminal_value_cartpole", "distill_cartpole", "uncertainty_penalty_cartpole", "compare_learning_runs"}
+    tested |= {"distill_refit"}
     scripts = {p.stem for p in EXAMPLES.glob("*.py") if not p.stem.startswith("torchrl_")}
     assert scripts <= tested, f"examples without a smoke test: {sorted(scripts - tested)}"
 
@@ -107,6 +108,24 @@ def test_distill_cartpole(tiny_model, tmp_path):
     report = load_example("distill_cartpole").main(args)
     assert report["score_ratio"] is not None and report["predict_s_per_step"]["speedup"] > 1
     assert Path(report["student_path"]).is_file() and (tmp_path / "d" / "results.json").is_file()
+
+
+def test_distill_refit(tiny_model, tmp_path):
+    args = ["--model", str(tiny_model / "model"), "--iterations", "1", "--bc-episodes", "2", "--eval-episodes", "0"]
+    args += ["--teacher-noise", "0.3", "--clean-bc-episodes", "1"]
+    args += ["--seconds", "0.2", "--particles", "8", "--out", str(tmp_path / "d"), "--no-progress"]
+    first = load_example("distill_cartpole").main(args)
+    assert first["distill_summary"]["clean_bc_episodes"] == 1
+    refit = load_example("distill_refit")
+    report = refit.main(
+        ["--labels", f"{tmp_path / 'd' / 'distill'}:0", str(tmp_path / "d" / "distill"), "--out", str(tmp_path / "r")]
+        + ["--candidates", "1", "--epochs", "1", "--selection-episodes", "1", "--episodes", "1"]
+    )
+    # Iteration 0 (2 episodes of 20 steps) once, then iterations 0 and 1 (a 20-step DAgger episode) again.
+    assert [s["states"] for s in report["labels"]] == [40, 60]
+    assert len(report["heldout_scores"]) == 1 and (tmp_path / "r" / "results.json").is_file()
+    with pytest.raises(SystemExit, match="no finished iteration"):
+        refit.main(["--labels", f"{tmp_path / 'd' / 'distill'}:7", "--out", str(tmp_path / "r2")])
 
 
 def tiny_agent(out_dir, seconds, updates, seed=0):
