@@ -139,7 +139,10 @@ class DistillConfig(JsonConfig):
             teacher itself visits and the perturbed states it recovers from. Measured on cartpole-swingup (the
             same teacher's labels, 4 student candidates, 10 held-out episodes): 2 clean episodes alone and 4 noisy
             ones alone each left students that failed 3 of 10 episodes (means 655 and 665), the 2 clean and the
-            4 noisy together 827 and 828 (two student seeds, no episode below 822). 0 (the default): all noisy.
+            4 noisy together 827 and 828 (two student seeds, no episode below 822); but a run of 2 clean and 4
+            other noisy episodes failed (363), and one of 10 episodes, 4 clean (``bc_episodes=10,
+            clean_bc_episodes=4, teacher_noise=0.3, iterations=0``), scored 1.02x its teacher: the setting to
+            start from on a new task. 0 (the default): all noisy.
         seed: seeds the student's initial weights, its minibatches, the beta coin flips, the teacher noise, the
             collection episodes' reset seeds (``seed + 1000 * iteration + episode``) and an ``MPCPolicy``
             teacher's sampling per episode.
