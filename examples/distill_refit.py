@@ -76,7 +76,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     for spec in args.labels:
         obs, act, source = labels_of(spec)
         envs.add(json.dumps(json.loads((Path(source["folder"]) / "config.json").read_text())["env"], sort_keys=True))
-        observations.append(obs), actions.append(act), sources.append(source)
+        observations.append(obs)
+        actions.append(act)
+        sources.append(source)
     if len(envs) > 1:
         raise SystemExit("the --labels folders were made for different envs; refit on one env's labels")
 
