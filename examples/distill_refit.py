@@ -26,6 +26,7 @@ import numpy as np
 import mbrl_gym  # noqa: F401  (registers the environments)
 from mbrl_gym.agents.distill import DistillConfig, distill
 from mbrl_gym.common.io import atomic_write_json
+from mbrl_gym.data.rollout import record_episode
 
 EVAL_SEED = 5_000  # examples/distill_cartpole.py's evaluation seeds
 
@@ -45,17 +46,13 @@ def labels_of(spec: str) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
     parts = [np.load(root / "iterations" / f"{i:03d}" / "data.npz") for i in chosen]
     observations = np.concatenate([p["observations"] for p in parts])
     actions = np.concatenate([p["actions"] for p in parts])
-    return observations, actions, {"folder": folder, "iterations": chosen, "states": len(observations)}
+    env = json.loads(config.read_text())["env"]
+    return observations, actions, {"folder": folder, "iterations": chosen, "states": len(observations), "env": env}
 
 
 def play(policy: Any, env: gym.Env, seed: int) -> float:
-    obs, _ = env.reset(seed=seed)
-    done, info = False, {}
-    while not done:
-        action, _ = policy.predict(obs, deterministic=True)
-        obs, _, terminated, truncated, info = env.step(action)
-        done = terminated or truncated
-    return float(info["score"])
+    """The score of one episode of ``policy`` from ``reset(seed)``."""
+    return float(record_episode(policy, env, seed, deterministic=True).metadata["score"])
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
@@ -75,7 +72,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     observations, actions = [], []
     for spec in args.labels:
         obs, act, source = labels_of(spec)
-        envs.add(json.dumps(json.loads((Path(source["folder"]) / "config.json").read_text())["env"], sort_keys=True))
+        envs.add(json.dumps(source.pop("env"), sort_keys=True))
         observations.append(obs)
         actions.append(act)
         sources.append(source)
