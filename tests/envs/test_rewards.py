@@ -27,10 +27,10 @@ EXACT_TASKS = [
     "humanoid-walk",
     "humanoid-run",
     "pendulum-swingup",
-    "reacher-easy",
-    "reacher-hard",
 ]
 ALL_REWARD_TASKS = EXACT_TASKS + [
+    "reacher-easy",
+    "reacher-hard",
     "finger-spin",
     "finger-turn_easy",
     "finger-turn_hard",
@@ -148,8 +148,9 @@ def test_every_batched_reward_names_its_fidelity_and_dense_names_no_kind():
         kinds[task] = get_task_spec(task).reward.kind
         assert kinds[task] in typing.get_args(RewardFidelity), task
     assert kinds["finger-spin"] == kinds["finger-turn_easy"] == kinds["ball_in_cup-catch"] == "surrogate"
+    assert kinds["reacher-easy"] == kinds["reacher-hard"] == "surrogate"
     assert (
-        kinds["cartpole-swingup"] == kinds["reacher-easy"] == "exact"
+        kinds["cartpole-swingup"] == kinds["pendulum-swingup"] == "exact"
         and kinds["walker-walk"] == kinds["walker-run"] == "exact"
     )
 
@@ -163,6 +164,27 @@ def test_finger_spin_surrogate_reward_is_one_at_goal_and_falls_with_distance():
     r = spec.reward(obs, np.zeros((len(hinge), 2)))
     # dm_control's sparse reward is 1 exactly where hinge velocity <= -15 rad/s.
     np.testing.assert_allclose(r, [1.0, 1.0, 10 / 15, 5 / 15, 0.0, 0.0], atol=1e-12)
+
+
+@pytest.mark.parametrize("name", ["reacher-easy", "reacher-hard"])
+def test_reacher_surrogate_reward_is_one_in_target_and_falls_linearly_with_distance(name):
+    env = gym.make(f"mbrl_gym/{name}-v0").unwrapped
+    env.reset(seed=0)
+    spec, physics = env.spec_task, env.physics
+    radii = physics.named.model.geom_size["target", 0] + physics.named.model.geom_size["finger", 0]
+    finger = physics.named.data.geom_xpos["finger", :2].copy()
+    rewards, expected, dm_rewards = [], [], []
+    # The target on the fingertip, then moved away from it along x (the arm stays put).
+    for dx in [0.0, 0.5 * radii, radii + 0.01, radii + 0.1, radii + 0.3, radii + 0.5]:
+        physics.named.model.geom_pos["target", :2] = finger + np.array([dx, 0.0])
+        physics.forward()
+        dm_rewards.append(env._dm_env.task.get_reward(physics))  # dm_control's own sparse reward
+        rewards.append(float(spec.reward(env.observation().astype(np.float64), np.zeros(2))))
+        expected.append(float(np.clip(1.0 - max(0.0, dx - radii) / 0.4, 0.0, 1.0)))
+    np.testing.assert_allclose(dm_rewards, [1, 1, 0, 0, 0, 0])
+    np.testing.assert_allclose(rewards, expected, atol=1e-6)
+    assert rewards[2] < 1.0 and rewards[-1] == 0.0  # outside the target the goal is not reached
+    env.close()
 
 
 def test_ball_in_cup_surrogate_reward_is_one_in_cup_and_falls_with_distance():

@@ -10,9 +10,20 @@ from mbrl_gym.envs.rewards import RewardContext, TaskReward, register_reward
 
 
 class ReacherReward(TaskReward):
-    """dm_control's reacher reward, exact: finger within the target (sparse indicator)."""
+    """Surrogate reach: 1 with the fingertip inside the target (dm_control's sparse goal), falling
+    linearly with the distance to the target's edge outside it, to 0 at 0.4 m.
 
-    description = "finger touching the target (sparse indicator)"
+    dm_control's reward is a 0/1 indicator of a target a few centimetres wide, so a planner on it sees
+    no difference between plans that miss by 1 cm and by 30 cm: a learned model that is nearly right
+    plans blind until a sampled plan happens to end inside the target. The linear fall-off keeps the
+    same slope at every distance (a Gaussian's flattens near the target, where the precision matters),
+    and 0.4 m is about the largest fingertip-to-target distance the arena allows (the arm reaches
+    0.22 m, targets sit up to 0.2 m from its base).
+    """
+
+    kind = "surrogate"
+    description = "surrogate: 1 with the fingertip in the target, falling linearly to 0 at 0.4 m from it"
+    margin_m = 0.4
 
     def __init__(self, ctx: RewardContext):
         super().__init__(ctx.layout, ctx.action_dim)
@@ -20,7 +31,8 @@ class ReacherReward(TaskReward):
         self.radii = float(ctx.dm_task._target_size) + float(ctx.physics.named.model.geom_size["finger", 0])
 
     def compute(self, next_obs: Array, action: Array) -> Array:
-        return tolerance(norm(self.obs(next_obs, "to_target")), (0.0, self.radii))
+        distance = norm(self.obs(next_obs, "to_target"))
+        return tolerance(distance, (0.0, self.radii), margin=self.margin_m, sigmoid="linear", value_at_margin=0.0)
 
 
 register_reward("reacher", "easy", "hard")(ReacherReward)
