@@ -167,7 +167,7 @@ def test_finger_spin_surrogate_reward_is_one_at_goal_and_falls_with_distance():
 
 
 @pytest.mark.parametrize("name", ["reacher-easy", "reacher-hard"])
-def test_reacher_surrogate_reward_is_one_in_target_and_falls_linearly_with_distance(name):
+def test_reacher_surrogate_reward_is_half_in_target_and_half_linear_in_distance(name):
     env = gym.make(f"mbrl_gym/{name}-v0").unwrapped
     env.reset(seed=0)
     spec, physics = env.spec_task, env.physics
@@ -180,10 +180,11 @@ def test_reacher_surrogate_reward_is_one_in_target_and_falls_linearly_with_dista
         physics.forward()
         dm_rewards.append(env._dm_env.task.get_reward(physics))  # dm_control's own sparse reward
         rewards.append(float(spec.reward(env.observation().astype(np.float64), np.zeros(2))))
-        expected.append(float(np.clip(1.0 - max(0.0, dx - radii) / 0.4, 0.0, 1.0)))
+        expected.append(0.5 * dm_rewards[-1] + 0.5 * max(0.0, 1.0 - dx / 0.4))
     np.testing.assert_allclose(dm_rewards, [1, 1, 0, 0, 0, 0])
     np.testing.assert_allclose(rewards, expected, atol=1e-6)
-    assert rewards[2] < 1.0 and rewards[-1] == 0.0  # outside the target the goal is not reached
+    assert rewards[0] == 1.0 and rewards[-1] == 0.0
+    assert rewards[1] > 0.9 and rewards[2] < 0.5  # inside the target is worth twice the nearest outside
     env.close()
 
 

@@ -10,19 +10,22 @@ from mbrl_gym.envs.rewards import RewardContext, TaskReward, register_reward
 
 
 class ReacherReward(TaskReward):
-    """Surrogate reach: 1 with the fingertip inside the target (dm_control's sparse goal), falling
-    linearly with the distance to the target's edge outside it, to 0 at 0.4 m.
+    """Surrogate reach: half dm_control's sparse reward (the fingertip inside the target), half a dense
+    term falling linearly with the fingertip's distance to the target's centre, from 1 there to 0 at 0.4 m.
 
     dm_control's reward is a 0/1 indicator of a target a few centimetres wide, so a planner on it sees
     no difference between plans that miss by 1 cm and by 30 cm: a learned model that is nearly right
-    plans blind until a sampled plan happens to end inside the target. The linear fall-off keeps the
-    same slope at every distance (a Gaussian's flattens near the target, where the precision matters),
-    and 0.4 m is about the largest fingertip-to-target distance the arena allows (the arm reaches
-    0.22 m, targets sit up to 0.2 m from its base).
+    plans blind until a sampled plan happens to end inside the target. The dense half gives every
+    distance the same slope (a Gaussian's flattens near the target, where precision matters) and
+    keeps pulling towards the centre inside the target; the sparse half makes the inside worth twice
+    the nearest outside, so plans do not settle for hovering at the edge (a dense term alone cost the
+    true-model planner 0.1 of dm_control's score on reacher-hard, its fingertip lingering just
+    outside). 0.4 m is about the farthest the fingertip can be from a target (the arm reaches 0.22 m,
+    targets sit up to 0.2 m from its base).
     """
 
     kind = "surrogate"
-    description = "surrogate: 1 with the fingertip in the target, falling linearly to 0 at 0.4 m from it"
+    description = "surrogate: (in the target + linear in the distance to its centre, 0 at 0.4 m) / 2"
     margin_m = 0.4
 
     def __init__(self, ctx: RewardContext):
@@ -32,7 +35,9 @@ class ReacherReward(TaskReward):
 
     def compute(self, next_obs: Array, action: Array) -> Array:
         distance = norm(self.obs(next_obs, "to_target"))
-        return tolerance(distance, (0.0, self.radii), margin=self.margin_m, sigmoid="linear", value_at_margin=0.0)
+        in_target = tolerance(distance, (0.0, self.radii))
+        closeness = tolerance(distance, margin=self.margin_m, sigmoid="linear", value_at_margin=0.0)
+        return 0.5 * (in_target + closeness)
 
 
 register_reward("reacher", "easy", "hard")(ReacherReward)
