@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from mbrl_gym.common.plotting import pyplot, save_figure
+from mbrl_gym.common.plotting import draw_percentile_range, pyplot, save_figure
 from mbrl_gym.common.stats import percentiles
 
 
@@ -50,11 +50,11 @@ def plot_summary(summary: Sequence[dict[str, Any]], path: str | Path, title: str
     plt = pyplot()
 
     x = np.arange(len(summary))
-    mean = np.array([s["score"]["mean"] for s in summary])
-    low = mean - np.array([s["score"]["p20"] for s in summary])
-    high = np.array([s["score"]["p80"] for s in summary]) - mean
     fig, ax = plt.subplots(figsize=(5.5, 3.4))
-    ax.errorbar(x, mean, yerr=[low, high], fmt="o", capsize=4, color="tab:blue", label="mean (20-80 percentile)")
+    draw_percentile_range(
+        ax, x, [s["score"]["p20"] for s in summary], [s["score"]["p80"] for s in summary], color="tab:blue"
+    )
+    ax.plot(x, [s["score"]["mean"] for s in summary], "o", color="tab:blue", label="mean (20-80 percentile)")
     ax.plot(x, [s["score"]["max"] for s in summary], "_", ms=16, mew=2, color="tab:red", label="max")
     ax.set_xticks(x, [f"{s['snapshot']}\n{s['timestep']:,}" for s in summary])
     ax.set_xlabel("snapshot / training timestep")

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from mbrl_gym.common.io import atomic_write_bytes, atomic_write_json, atomic_write_text
+from mbrl_gym.common.plotting import draw_percentile_range, pyplot
 from mbrl_gym.common.stats import percentiles
 from mbrl_gym.planning.config import TRUE_MODEL
 
@@ -207,11 +208,7 @@ def _markdown(report: Report) -> str:
 
 
 def _plot(report: Report, metric: str, ylabel: str, log_y: bool = False) -> bytes | None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     tasks = [t for t in report.tasks if any(t in row and row[t].get(metric) for row in report.cells.values())]
     if not tasks:
         return None
@@ -282,18 +279,12 @@ def _draw_bars(ax: Any, report: Report, task: str, metric: str, color: dict[str,
     """One bar per variant with p20-p80 error bars."""
     labels = [label for label in report.variants if task in report.cells.get(label, {})]
     stats = [report.cells[label][task][metric] for label in labels]
-    means = [s["mean"] for s in stats]
-    errors = [
-        [m - s["p20"] for m, s in zip(means, stats, strict=True)],
-        [s["p80"] - m for m, s in zip(means, stats, strict=True)],
-    ]
     ax.bar(
         range(len(labels)),
-        means,
-        yerr=errors,
-        capsize=3,
+        [s["mean"] for s in stats],
         color=[color[report.variants[label]["series"]] for label in labels],
     )
+    draw_percentile_range(ax, range(len(labels)), [s["p20"] for s in stats], [s["p80"] for s in stats], color="k")
     ax.set_xticks(range(len(labels)), labels, rotation=35, ha="right", fontsize=7)
 
 

@@ -450,3 +450,15 @@ def test_the_agent_device_is_resolved_before_the_folder_is_made(tmp_path, monkey
     with pytest.raises(ValueError, match=r"CollectConfig.device='cuda': no CUDA device is available"):
         collect(tiny_config(device="cuda"), tmp_path / "run", progress=False, log=None)
     assert not (tmp_path / "run").exists()
+
+
+def test_summary_plot_draws_a_mean_outside_its_percentile_range(tmp_path):
+    # 17 episodes at 980 and 3 at 0: p20 = 980 > mean = 833 (a ball_in_cup snapshot looked like this).
+    from mbrl_gym.common.stats import percentiles
+    from mbrl_gym.data.summary import plot_summary
+
+    scores = percentiles([980.0] * 17 + [0.0] * 3)
+    assert scores["mean"] < scores["p20"]
+    summary = [{"snapshot": 0, "timestep": 100, "episodes": 20, "score": scores, "task_score": scores}]
+    plot_summary(summary, tmp_path / "summary.png", "skewed")
+    assert (tmp_path / "summary.png").stat().st_size > 0
