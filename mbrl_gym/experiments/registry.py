@@ -229,14 +229,18 @@ def dataset_quality(quick: bool = False) -> ExperimentConfig:
     )
 
 
+def transfer_label(kind: str, train_task: str) -> str:
+    """The task-transfer variant of a model ``kind`` trained on ``train_task``'s data, e.g.
+    ``"det trained on walker-walk"``."""
+    return f"{SHORT[kind]} trained on {train_task}"
+
+
 def task_transfer(quick: bool = False) -> ExperimentConfig:
     """Table 2 / Sec. 7.2: models trained on walker stand, walk or run data, planned on each walker task
     (the run's task is the evaluation task, ``train_task`` the data's), both model types, and the true model."""
     train_tasks = ("walker-walk", "walker-run") if quick else WALKER_TASKS
     variants = [
-        Variant(label=f"{SHORT[k]} trained on {t}", model=k, train_task=t, series=SHORT[k])
-        for t in train_tasks
-        for k in KINDS
+        Variant(label=transfer_label(k, t), model=k, train_task=t, series=SHORT[k]) for t in train_tasks for k in KINDS
     ] + [_true()]
     return _sized(
         "task-transfer",

@@ -16,6 +16,7 @@ from typing import Any
 from mbrl_gym.common.io import atomic_write_bytes, atomic_write_json, atomic_write_text
 from mbrl_gym.common.plotting import draw_percentile_range, pyplot
 from mbrl_gym.common.stats import percentiles
+from mbrl_gym.experiments.paper import PAPER_RESULTS
 from mbrl_gym.planning.config import TRUE_MODEL
 
 REPORT_FILES = ("report.md", "report.json", "figure.png", "figure_mse.png")
@@ -37,6 +38,9 @@ class Report:
         datasets: per task, the dataset's per-snapshot rollout score means (from a run's record), if known.
         failed: ids of failed runs with their error.
         markdown: the tables.
+        paper: the paper's numbers of the same study, where it publishes them (``PAPER_RESULTS``):
+            ``table`` (where in the paper) and ``cells[variant][task]`` with ``p20``, ``mean``, ``p80`` of
+            dm_control's reward; empty otherwise.
     """
 
     experiment: str
@@ -47,6 +51,7 @@ class Report:
     datasets: dict[str, list[dict[str, Any]]]
     failed: dict[str, str]
     markdown: str = ""
+    paper: dict[str, Any] = dataclasses.field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -133,9 +138,41 @@ def build_report(results_dir: str | Path) -> Report:
                 cell["ratio_to_true"] = cell["score"]["mean"] / true_cell["score"]["mean"]
     meta = {k: experiment.get(k) for k in ("paper_ref", "description", "x_label", "x_log", "quick", "seeds")}
     name = experiment.get("name") or (runs[0]["experiment"] if runs else root.name)
-    report = Report(name, meta, tasks, variants, cells, datasets, failed)
+    report = Report(name, meta, tasks, variants, cells, datasets, failed, paper=_paper_cells(name))
     report.markdown = _markdown(report)
     return report
+
+
+def _paper_cells(experiment: str) -> dict[str, Any]:
+    if experiment not in PAPER_RESULTS:
+        return {}
+    table, cells = PAPER_RESULTS[experiment]
+    return {
+        "table": table,
+        "cells": {
+            label: {task: dict(zip(("p20", "mean", "p80"), values, strict=True)) for task, values in row.items()}
+            for label, row in cells.items()
+        },
+    }
+
+
+def _beside_paper(report: Report) -> list[str]:
+    """Our dm_control reward and the paper's, cell by cell, in the paper's layout (rows: variants)."""
+    paper = report.paper["cells"]
+    lines = [
+        f"## Beside the paper ({report.paper['table']}): dm_control reward, ours / the paper's",
+        "",
+        "| variant | " + " | ".join(report.tasks) + " |",
+        "|---" * (len(report.tasks) + 1) + "|",
+    ]
+    for label in [*report.variants, *(label for label in paper if label not in report.variants)]:
+        row = []
+        for task in report.tasks:
+            ours = report.cells.get(label, {}).get(task)
+            theirs = paper.get(label, {}).get(task)
+            row.append(f"{_fmt(ours['task_score']) if ours else '-'} / {_fmt(theirs)}")
+        lines.append(f"| {label} | " + " | ".join(row) + " |")
+    return [*lines, ""]
 
 
 def _fmt(stats: dict[str, float] | None, digits: str = ".1f") -> str:
@@ -191,6 +228,8 @@ def _markdown(report: Report) -> str:
             *_table(report, "trajectory_mse", digits=".4g"),
             "",
         ]
+    if report.paper:
+        lines += _beside_paper(report)
     if report.datasets:
         lines += [
             "## Datasets: mean rollout score per snapshot",
