@@ -19,7 +19,7 @@ class ReacherReward(TaskReward):
     distance the same slope (a Gaussian's flattens near the target, where precision matters) and
     keeps pulling towards the centre inside the target; the sparse half makes the inside worth twice
     the nearest outside, so plans do not settle for hovering at the edge (a dense term alone cost the
-    true-model planner 0.1 of dm_control's score on reacher-hard, its fingertip lingering just
+    true-model planner 9% of dm_control's score on reacher-hard, its fingertip lingering just
     outside). 0.4 m is about the farthest the fingertip can be from a target (the arm reaches 0.22 m,
     targets sit up to 0.2 m from its base).
     """
