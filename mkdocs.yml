@@ -96,4 +96,5 @@ nav:
       - Architecture: architecture.md
   - Results:
       - Results: results.md
+      - Results data: results-data/README.md
       - Benchmarks: benchmarks.md
