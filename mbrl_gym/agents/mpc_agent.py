@@ -135,6 +135,14 @@ class AgentConfig(JsonConfig):
         if self.seed < 0:
             raise ValueError(f"AgentConfig.seed must be >= 0, got {self.seed}")
 
+    def to_dict(self) -> dict[str, Any]:
+        """The fields as a dict; the model's ``angle_dims`` only where it is not empty (it came later), so the
+        folders of runs made before it still resume."""
+        fields = super().to_dict()
+        if fields["model"] is not None and not fields["model"]["angle_dims"]:
+            del fields["model"]["angle_dims"]
+        return fields
+
     def resolved(self, control_dt: float | None = None) -> AgentConfig:
         """This config with the model, training and planner filled in from the task's presets; a task
         without a Table 1 model steps its model at the environment's ``control_dt`` (where given)."""

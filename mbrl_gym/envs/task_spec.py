@@ -13,6 +13,7 @@ from dm_control.rl import control
 
 from mbrl_gym._gl import allow_headless
 from mbrl_gym.common.timesteps import multiple_of
+from mbrl_gym.envs.angles import angle_dims
 from mbrl_gym.envs.layout import ObservationLayout
 from mbrl_gym.envs.rewards import RewardContext, TaskReward, reward_factory
 
@@ -92,6 +93,8 @@ class TaskSpec:
         default_control_dt: dm_control's control step, seconds.
         time_limit_s: episode length in seconds (``inf`` for tasks without one).
         reward: the batched reward on (next observation, action), or None where the task has none.
+        angle_dims: indices of the flat observation's raw angles of unlimited hinges (``envs.angles``), which
+            learned models read as ``(cos, sin)``; ``()`` for most tasks.
     """
 
     domain: str
@@ -103,6 +106,7 @@ class TaskSpec:
     default_control_dt: float
     time_limit_s: float
     reward: TaskReward | None = field(repr=False)
+    angle_dims: tuple[int, ...] = ()
 
     @property
     def name(self) -> str:
@@ -157,6 +161,7 @@ def build_task_spec(domain: str, task: str, env: control.Environment, time_limit
         default_control_dt=float(env.control_timestep()),
         time_limit_s=time_limit_s,
         reward=reward,
+        angle_dims=angle_dims(domain, layout),
     )
 
 

@@ -6,7 +6,7 @@ import dataclasses
 from typing import Any, Literal
 
 from mbrl_gym.common.config import JsonConfig
-from mbrl_gym.envs.task_spec import parse_task_name
+from mbrl_gym.envs.task_spec import get_task_spec, parse_task_name
 from mbrl_gym.models.precision import Precision
 
 ModelKind = Literal["deterministic", "stochastic"]
@@ -25,6 +25,10 @@ class ModelConfig(JsonConfig):
         dt: the model's time step in seconds (a whole multiple of the data's control step).
         sigma_min, sigma_max: bounds of the stochastic model's standard deviation, in units of
             the training targets' standard deviation (the targets are standardised).
+        angle_dims: observation indices that are raw angles of unlimited hinges (radians, unbounded); the
+            network reads each as its cosine (in the angle's place) and sine (appended after the
+            observation), so every turn of the joint is the same input, while the model still predicts the
+            raw angle's change. ``model_preset`` fills it from the task (``TaskSpec.angle_dims``).
     """
 
     kind: ModelKind = "deterministic"
@@ -34,6 +38,7 @@ class ModelConfig(JsonConfig):
     dt: float = 0.01
     sigma_min: float = 1e-3
     sigma_max: float = 1.0
+    angle_dims: tuple[int, ...] = ()
 
     def _validate(self) -> None:
         # kind is a Literal: the base class has checked it against ModelKind's values.
@@ -52,6 +57,16 @@ class ModelConfig(JsonConfig):
                 f"ModelConfig needs 0 < sigma_min < sigma_max, got sigma_min={self.sigma_min}, "
                 f"sigma_max={self.sigma_max}"
             )
+        if any(i < 0 for i in self.angle_dims) or len(set(self.angle_dims)) != len(self.angle_dims):
+            raise ValueError(f"ModelConfig.angle_dims must be distinct indices >= 0, got {self.angle_dims}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """The fields as a dict; ``angle_dims`` only where it is not empty (it came later), so the records of
+        configs from before it existed (agent and model folders) still match."""
+        fields = super().to_dict()
+        if not fields["angle_dims"]:
+            del fields["angle_dims"]
+        return fields
 
 
 @dataclasses.dataclass(frozen=True)
@@ -190,11 +205,15 @@ MODEL_PRESETS: dict[str, dict[str, tuple[ModelConfig, TrainingConfig]]] = {
 
 
 def model_preset(task: str, kind: ModelKind = "deterministic") -> tuple[ModelConfig, TrainingConfig]:
-    """Table 1's model and training settings for ``task`` and ``kind`` (generic defaults elsewhere)."""
+    """Table 1's model and training settings for ``task`` and ``kind`` (generic defaults elsewhere), the model
+    reading the task's unlimited-hinge angles as (cos, sin) (``ModelConfig.angle_dims``)."""
     domain, name = parse_task_name(task)
     if kind not in ("deterministic", "stochastic"):
         raise ValueError(f"kind must be 'deterministic' or 'stochastic', got {kind!r}")
     presets = MODEL_PRESETS.get(f"{domain}-{name}")
     if presets is None:
-        return ModelConfig(kind=kind), TrainingConfig(multi_step_horizon=5 if kind == "deterministic" else 1)
-    return presets[kind]
+        model, training = ModelConfig(kind=kind), TrainingConfig(multi_step_horizon=5 if kind == "deterministic" else 1)
+    else:
+        model, training = presets[kind]
+    angles = get_task_spec(task).angle_dims
+    return (model.replace(angle_dims=angles) if angles else model), training

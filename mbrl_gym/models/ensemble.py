@@ -3,7 +3,8 @@
 Every member is an MLP from the standardised (observation, action) to the standardised rate of
 change f; the next observation is x_{t+1} = x_t + dt * f (an integrator). All members run in one
 batched matmul (``torch.baddbmm`` on ``[E, in, out]`` weights), never a Python loop over them.
-Tensors carry the member axis first: ``[E, B, ...]``.
+Tensors carry the member axis first: ``[E, B, ...]``. Observation entries that are raw angles of unlimited
+hinges (``ModelConfig.angle_dims``) enter the network as (cos, sin); the integrator stays on the raw angle.
 """
 
 from __future__ import annotations
@@ -92,11 +93,14 @@ class DynamicsEnsemble(nn.Module):
         config: architecture, kind, members and time step.
         obs_dim, action_dim: sizes of observations and actions.
 
-    The standardisers of inputs and targets and the data statistics the losses use
+    The network's observation input is ``features(obs)``: ``obs`` itself, or, with ``config.angle_dims``, ``obs``
+    with those angles replaced by their cosines and their sines appended (``n_features = obs_dim + len(angle_dims)``
+    entries). The standardisers of inputs and targets and the data statistics the losses use
     (``obs_var``, the diagonal variance; ``obs_chol``, the Cholesky factor of the covariance,
     for input noise) are buffers, set from training data by ``fit_statistics``.
     """
 
+    angle_index: torch.Tensor  # ``config.angle_dims`` as a tensor (not saved: the config holds it)
     obs_var: torch.Tensor  # buffers: the data's per-dimension variance and its covariance's Cholesky factor
     obs_chol: torch.Tensor
 
@@ -106,12 +110,19 @@ class DynamicsEnsemble(nn.Module):
         self.obs_dim, self.action_dim = obs_dim, action_dim
         self.n_members, self.dt = config.n_members, config.dt
         self.stochastic = config.kind == "stochastic"
-        self.obs_norm = Standardizer(obs_dim)
+        self.angle_dims = list(config.angle_dims)
+        if self.angle_dims and max(self.angle_dims) >= obs_dim:
+            raise ValueError(
+                f"ModelConfig.angle_dims {config.angle_dims} indexes past the observation's {obs_dim} entries"
+            )
+        self.n_features = obs_dim + len(self.angle_dims)
+        self.register_buffer("angle_index", torch.tensor(self.angle_dims, dtype=torch.long), persistent=False)
+        self.obs_norm = Standardizer(self.n_features)  # over features(obs)
         self.action_norm = Standardizer(action_dim)
         self.target_norm = Standardizer(obs_dim)
         self.register_buffer("obs_var", torch.ones(obs_dim))
         self.register_buffer("obs_chol", torch.eye(obs_dim))
-        sizes = [obs_dim + action_dim, *config.hidden_sizes]
+        sizes = [self.n_features + action_dim, *config.hidden_sizes]
         self.hidden = nn.ModuleList(
             EnsembleLinear(self.n_members, a, b) for a, b in zip(sizes, sizes[1:], strict=False)
         )
@@ -124,7 +135,7 @@ class DynamicsEnsemble(nn.Module):
     @torch.no_grad()
     def fit_statistics(self, obs: torch.Tensor, actions: torch.Tensor, next_obs: torch.Tensor) -> None:
         """Set every standardiser and data statistic from transitions ``[N, ...]`` (model-step apart)."""
-        self.obs_norm.fit(obs)
+        self.obs_norm.fit(self.features(obs))
         self.action_norm.fit(actions)
         self.target_norm.fit((next_obs - obs) / self.dt)
         self.obs_var.copy_(obs.var(0).clamp_min(1e-12))
@@ -167,9 +178,19 @@ class DynamicsEnsemble(nn.Module):
 
     # -- prediction ---------------------------------------------------------------------------------
 
+    def features(self, obs: torch.Tensor, dim: int = -1) -> torch.Tensor:
+        """The network's observation input from raw observations (entries along ``dim``): ``obs``, or with
+        ``angle_dims`` the angles' cosines in their place and their sines appended."""
+        if not self.angle_dims:
+            return obs
+        angles = obs.index_select(dim, self.angle_index)
+        features = torch.cat([obs, angles.sin()], dim=dim)
+        features.narrow(dim, 0, self.obs_dim).index_copy_(dim, self.angle_index, angles.cos())
+        return features
+
     def forward(self, obs: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         """Standardised rate ``[E, B, obs_dim]`` and, for stochastic models, its standard deviation."""
-        h = torch.cat([self.obs_norm.normalize(obs), self.action_norm.normalize(actions)], dim=-1)
+        h = torch.cat([self.obs_norm.normalize(self.features(obs)), self.action_norm.normalize(actions)], dim=-1)
         for layer in self.hidden:
             h = self.activation(layer(h))
         out = self.head(h)
@@ -243,7 +264,7 @@ class DynamicsEnsemble(nn.Module):
         n_obs, first = self.obs_dim, hidden_layers[0]
         in_scale = 1 / torch.cat([self.obs_norm.std, self.action_norm.std])
         in_shift = torch.cat([self.obs_norm.mean, self.action_norm.mean]) * in_scale
-        w_in = first.weight * in_scale[:, None]  # [E, O + A, H]
+        w_in = first.weight * in_scale[:, None]  # [E, F + A, H], F the observation features
         b_in = first.bias - (in_shift @ first.weight)[:, None]  # [E, 1, H]
         # next = obs + dt * (mean * std_f + mean_f) [+ dt * std_f * sigma * noise], transposed.
         head_rows = 2 * n_obs if sample else n_obs
@@ -272,7 +293,7 @@ class DynamicsEnsemble(nn.Module):
 
         - the standardisers and ``dt`` are folded into the first and last layers
           (``_fused_layers``), and activations run in place;
-        - the network's input is kept transposed, ``[E, O + A, B]``: a matmul with a 5-column
+        - the network's input is kept transposed, ``[E, F + A, B]``: a matmul with a 5-column
           output is several times slower than the same product with its operands swapped;
         - ``bmm`` + ``add_`` instead of ``baddbmm``, which first copies its broadcast input;
         - the batch is cut into ``s`` chunks so the ``E * s`` matmuls of a ``bmm`` share out
@@ -281,6 +302,7 @@ class DynamicsEnsemble(nn.Module):
           added to the float32 state (the integrator and every prediction stay float32).
         """
         n_obs, n_members, n_seq, n_steps = self.obs_dim, obs.shape[0], obs.shape[1], actions.shape[-2]
+        n_features = self.n_features
         chunks = balanced_chunks(n_members, n_seq, obs.device)
         (w_in, b_in), *hidden, (head_w, head_b) = self._fused_layers(chunks, sample, compute_dtype)
         noise_scale = (self.dt * self.target_norm.std)[:, None]  # [O, 1]
@@ -289,11 +311,12 @@ class DynamicsEnsemble(nn.Module):
         # [(E,) B, T, A] -> [T, E * s, A, B / s]
         actions = actions.expand(n_members, *actions.shape[-3:]) if actions.dim() == 3 else actions
         actions_t = actions.reshape(n_members * chunks, per_chunk, n_steps, -1).permute(2, 0, 3, 1).contiguous()
-        inputs = obs.new_empty(n_members * chunks, n_obs + self.action_dim, per_chunk)
-        inputs[:, :n_obs] = obs.reshape(n_members * chunks, per_chunk, n_obs).transpose(1, 2)
+        inputs = obs.new_empty(n_members * chunks, n_features + self.action_dim, per_chunk)
+        state = obs.reshape(n_members * chunks, per_chunk, n_obs).transpose(1, 2)  # [E * s, O, B / s]
+        inputs[:, :n_features] = self.features(state, dim=1)
         out = obs.new_empty(n_steps, n_members * chunks, n_obs, per_chunk)
         for t in range(n_steps):
-            inputs[:, n_obs:] = actions_t[t]
+            inputs[:, n_features:] = actions_t[t]
             h = activation(torch.bmm(inputs.transpose(1, 2).to(compute_dtype), w_in).add_(b_in))
             for weight, bias in hidden:
                 h = activation(torch.bmm(h, weight).add_(bias))
@@ -301,15 +324,14 @@ class DynamicsEnsemble(nn.Module):
                 head = torch.bmm(head_w, h.transpose(1, 2)).float().add_(head_b)
                 sigma = bounded_std(head[:, n_obs:], self.config.sigma_min, self.config.sigma_max)
                 noise = torch.randn(sigma.shape, generator=generator, device=sigma.device, dtype=sigma.dtype)
-                x_t = torch.add(head[:, :n_obs], inputs[:, :n_obs], out=out[t]).add_(
-                    sigma.mul_(noise).mul_(noise_scale)
-                )
+                x_t = torch.add(head[:, :n_obs], state, out=out[t]).add_(sigma.mul_(noise).mul_(noise_scale))
             elif low_precision:
                 delta = torch.bmm(head_w, h.transpose(1, 2))
-                x_t = torch.add(delta, inputs[:, :n_obs], out=out[t]).add_(head_b)
+                x_t = torch.add(delta, state, out=out[t]).add_(head_b)
             else:
-                x_t = torch.bmm(head_w, h.transpose(1, 2), out=out[t]).add_(inputs[:, :n_obs]).add_(head_b)
-            inputs[:, :n_obs] = x_t
+                x_t = torch.bmm(head_w, h.transpose(1, 2), out=out[t]).add_(state).add_(head_b)
+            state = x_t
+            inputs[:, :n_features] = self.features(x_t, dim=1)
         # [T, E * s, O, B / s] -> [E, B, T, O]
         return (
             out.view(n_steps, n_members, chunks, n_obs, per_chunk)

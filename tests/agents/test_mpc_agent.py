@@ -151,6 +151,16 @@ def test_a_rerun_continues_and_another_config_is_refused(trained, tmp_path):
         MPCAgent(TASK, tiny(seed=4), out_dir=out, verbose=0)
 
 
+def test_records_leave_out_empty_angle_dims_and_keep_a_tasks_angles(trained):
+    _, out = trained
+    record = json.loads((out / "config.json").read_text())
+    assert "angle_dims" not in record["agent"]["model"]  # so folders made before angle_dims still resume
+    reacher = AgentConfig(task="reacher-hard").resolved()
+    assert reacher.model is not None and reacher.model.angle_dims == (0,)  # the shoulder, from the task
+    assert reacher.to_dict()["model"]["angle_dims"] == (0,)
+    assert AgentConfig.from_dict(json.loads(json.dumps(reacher.to_dict()))) == reacher
+
+
 def test_an_initial_dataset_replaces_the_random_episodes(trained, tmp_path):
     agent, out = trained
     started = MPCAgent(TASK, tiny(), init_dataset=out / "dataset" / f"mbrl_gym/{TASK}-mpc-agent-v0", verbose=0)

@@ -201,3 +201,86 @@ def test_refit_statistics_keeps_the_predictions_and_takes_the_new_statistics(kin
     fresh.fit_statistics(moved, moved_act, moved_next)
     for name, buffer in fresh.named_buffers():
         torch.testing.assert_close(dict(model.named_buffers())[name], buffer)
+
+
+def angle_model(kind="deterministic", hidden=(16, 16), members=5, angle_dims=(0, 2)):
+    """A model of a 4-entry observation whose entries ``angle_dims`` are unbounded angles (several turns)."""
+    torch.manual_seed(0)
+    config = ModelConfig(kind=kind, hidden_sizes=hidden, n_members=members, angle_dims=angle_dims, sigma_min=0.05)
+    model = DynamicsEnsemble(config, 4, 2)
+    obs = torch.randn(300, 4) * 3 + 1
+    obs[:, list(angle_dims)] *= 5  # +-15 rad: several turns
+    model.fit_statistics(obs, torch.randn(300, 2) * 0.5, obs + 0.02 * torch.randn(300, 4))
+    return model
+
+
+def test_angle_features_are_cos_in_place_and_sin_appended():
+    model = angle_model()
+    obs = torch.tensor([[0.5, -2.0, 7.0, 3.0]])
+    expected = torch.tensor([[math.cos(0.5), -2.0, math.cos(7.0), 3.0, math.sin(0.5), math.sin(7.0)]])
+    torch.testing.assert_close(model.features(obs), expected)
+    torch.testing.assert_close(model.features(obs.T, dim=0), expected.T)
+    assert model.n_features == 6 and model.obs_norm.mean.shape == (6,)
+    # The standardiser is fitted on the features: its cosine and sine entries stay within [-1, 1].
+    assert model.obs_norm.mean[[0, 2, 4, 5]].abs().max() <= 1
+
+
+@pytest.mark.parametrize("kind", ["deterministic", "stochastic"])
+def test_a_full_turn_of_an_angle_changes_no_prediction_but_the_angle_itself(kind):
+    model = angle_model(kind)
+    x, u = torch.randn(5, 40, 4), torch.randn(5, 40, 2)
+    turned = x.clone()
+    turned[..., 0] += 2 * math.pi * 3
+    turned[..., 2] -= 2 * math.pi
+    rate, std = model(x, u)
+    rate_turned, std_turned = model(turned, u)
+    torch.testing.assert_close(rate_turned, rate, atol=1e-5, rtol=1e-5)
+    if std is not None:
+        torch.testing.assert_close(std_turned, std, atol=1e-5, rtol=1e-5)
+    # The integrator runs on the raw angle: the next observation keeps the turns.
+    torch.testing.assert_close(model.step(turned, u) - turned, model.step(x, u) - x, atol=1e-4, rtol=1e-4)
+    plain = DynamicsEnsemble(model.config.replace(angle_dims=()), 4, 2)  # the raw-angle model is not periodic
+    plain.fit_statistics(torch.randn(50, 4), torch.randn(50, 2), torch.randn(50, 4))
+    assert not torch.allclose(plain(turned, u)[0], plain(x, u)[0], atol=1e-3)
+
+
+@pytest.mark.parametrize(
+    "kind, threads, n_seq", [("deterministic", 2, 64), ("deterministic", 1, 7), ("stochastic", 2, 64)]
+)
+def test_fused_rollout_with_angle_inputs_equals_stepping_the_model(kind, threads, n_seq):
+    model = angle_model(kind, hidden=(32, 32))
+    obs0, actions = torch.randn(n_seq, 4) * 10, torch.randn(n_seq, 6, 2)
+    expected, steps = obs0.expand(5, n_seq, 4), []
+    for t in range(6):
+        expected = model.step(expected, actions[:, t].expand(5, n_seq, 2))
+        steps.append(expected)
+    expected = torch.stack(steps, dim=2).detach()
+    previous = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        with torch.inference_mode():
+            fused = model.rollout(obs0, actions)
+    finally:
+        torch.set_num_threads(previous)
+    torch.testing.assert_close(fused, expected, rtol=1e-4, atol=1e-5)
+
+
+def test_refit_statistics_with_angle_inputs_keeps_the_predictions():
+    model = angle_model()
+    x, u = 4 * torch.randn(5, 50, 4), torch.randn(5, 50, 2)
+    before = model.step(x, u)
+    obs = 2 * torch.randn(400, 4) + 3
+    model.refit_statistics(obs, torch.randn(400, 2) - 1, obs + 0.1 * torch.randn(400, 4))
+    torch.testing.assert_close(model.step(x, u), before, atol=2e-5, rtol=1e-5)
+
+
+def test_angle_dims_config_validation_and_record():
+    assert "angle_dims" not in ModelConfig().to_dict()  # records from before angle_dims still match
+    config = ModelConfig(angle_dims=[0])
+    assert config.angle_dims == (0,) and ModelConfig.from_dict(config.to_dict()) == config
+    with pytest.raises(ValueError, match="distinct indices >= 0"):
+        ModelConfig(angle_dims=(1, 1))
+    with pytest.raises(ValueError, match="distinct indices >= 0"):
+        ModelConfig(angle_dims=(-1,))
+    with pytest.raises(ValueError, match=r"indexes past the observation's 4 entries"):
+        DynamicsEnsemble(ModelConfig(angle_dims=(4,)), 4, 1)
