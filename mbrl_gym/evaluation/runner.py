@@ -121,14 +121,14 @@ def evaluate(
                 done[seed] = run_episode(env, policy, seed, progress=bar)
                 if folder is not None:
                     folder.add(done[seed])
+        results = [done[s] for s in seeds]
+        summary = {"task": name, "model": config.model, **summarize(results)}
+        if folder is not None:
+            folder.write_summary(results, summary, f"{name} ({config.model} model)")
     finally:
         env.close()
         if folder is not None:
             folder.close()
-    results = [done[s] for s in seeds]
-    summary = {"task": name, "model": config.model, **summarize(results)}
-    if folder is not None:
-        folder.write_summary(results, summary, f"{name} ({config.model} model)")
     return summary
 
 
@@ -220,6 +220,17 @@ class _EvaluationFolder:
 
     def __init__(self, out: Path, record: dict[str, Any]):
         self.folder = RunFolder(out, "evaluation", remedy=_REMEDY).create()
+        # Held until close(): a second process on the folder would run the same episodes again, maybe with
+        # another model (the config it claims replaces the first's), and interleave its lines with ours.
+        self._held = contextlib.ExitStack()
+        self._held.enter_context(self.folder.lock())
+        try:
+            self._open(out, record)
+        except BaseException:
+            self._held.close()
+            raise
+
+    def _open(self, out: Path, record: dict[str, Any]) -> None:
         finished = _read_episodes(self.folder.path(EPISODES_FILE))
         if finished and self.folder.saved_config() is None:
             raise ValueError(
@@ -250,6 +261,7 @@ class _EvaluationFolder:
 
     def close(self) -> None:
         self.writer.close()
+        self._held.close()
 
     def write_summary(self, results: list[EpisodeResult], summary: dict[str, Any], title: str) -> None:
         """``summary.json``, ``episodes.csv`` and the reward-discrepancy histogram."""

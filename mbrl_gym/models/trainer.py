@@ -20,7 +20,7 @@ import torch
 
 from mbrl_gym.common.device import resolve_device
 from mbrl_gym.common.io import atomic_write_bytes, atomic_write_json, make_out_dir
-from mbrl_gym.common.run_folder import comparable, config_differences
+from mbrl_gym.common.run_folder import RunFolder, comparable, config_differences
 from mbrl_gym.common.timesteps import multiple_of
 from mbrl_gym.models.checkpoint import load_model, load_torch_file, save_model
 from mbrl_gym.models.config import ModelConfig, TrainingConfig
@@ -205,10 +205,16 @@ class Trainer:
         """
         self.meta = {**(meta or {}), "data_dt": self.data_dt, "action_substeps": self.action_substeps}
         self.progress = progress
-        # Everything in __init__ checks the inputs; only now does anything touch the disk.
-        if out_dir is not None:
-            self.out_dir = make_out_dir(out_dir)
+        if out_dir is None:
+            return self._fit()
+        # Everything in __init__ checks the inputs; only now does anything touch the disk. One process per
+        # folder: a second would resume from the first's checkpoints and overwrite them with its own.
+        self.out_dir = make_out_dir(out_dir)
+        with RunFolder(self.out_dir, "training run").lock():
             self._resume(self.out_dir)
+            return self._fit()
+
+    def _fit(self) -> FitResult:
         writer, bar = self._open_logs()
         train_time, trained, running = 0.0, 0, []
         try:

@@ -1,4 +1,5 @@
 import json
+import subprocess
 
 import numpy as np
 import pytest
@@ -175,3 +176,20 @@ def test_finished_episodes_reads_the_folder_by_seed(tmp_path):
     (tmp_path / "episodes.jsonl").write_text("".join(json.dumps(r.to_dict()) + "\n" for r in records))
     assert [r.seed for r in finished_episodes(tmp_path)] == [1, 2, 3]
     assert [r.score for r in finished_episodes(tmp_path, seeds=range(2, 4))] == [20.0, 30.0]
+
+
+def test_a_folder_in_use_by_another_evaluation_is_refused_and_left_as_it_is(tmp_path):
+    out = tmp_path / "run"
+    evaluate(small(episodes=1), PLANNER, out_dir=out, progress=False)
+    assert not (out / ".lock").exists()  # released at the end
+    log = (out / "episodes.jsonl").read_text()
+    other = subprocess.Popen(["sleep", "30"])  # a live process holding the folder
+    try:
+        (out / ".lock").write_text(str(other.pid))
+        with pytest.raises(ValueError, match=rf"in use by another evaluation process \(pid {other.pid}\)"):
+            evaluate(small(episodes=2), PLANNER, out_dir=out, progress=False)
+    finally:
+        other.kill()
+        other.wait()
+    assert (out / "episodes.jsonl").read_text() == log  # nothing run or written
+    assert evaluate(small(episodes=2), PLANNER, out_dir=out, progress=False)["episodes"] == 2  # a stale lock

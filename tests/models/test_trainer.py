@@ -1,4 +1,5 @@
 import math
+import subprocess
 
 import pytest
 import torch
@@ -257,3 +258,20 @@ def test_keep_last_returns_and_saves_the_final_weights(data, tmp_path):
         training(keep="last", patience=2)
     with pytest.raises(ValueError, match="keep must be one of 'best', 'last'"):
         training(keep="final")
+
+
+def test_a_folder_in_use_by_another_training_run_is_refused(data, tmp_path):
+    train, test = data
+    out = tmp_path / "run"
+    out.mkdir()
+    other = subprocess.Popen(["sleep", "30"])
+    try:
+        (out / ".lock").write_text(str(other.pid))
+        with pytest.raises(ValueError, match=rf"in use by another training run process \(pid {other.pid}\)"):
+            train_model(train, test, MODEL, training(), out_dir=out, progress=False)
+    finally:
+        other.kill()
+        other.wait()
+    assert not (out / "model.pt").exists()
+    train_model(train, test, MODEL, training(), out_dir=out, progress=False)
+    assert (out / "model.pt").exists() and not (out / ".lock").exists()
