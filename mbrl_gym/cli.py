@@ -273,6 +273,7 @@ def _cmd_learn(args: argparse.Namespace) -> int:
 
     fields = {
         "initial_episodes": args.initial_episodes,
+        "initial_noise_beta": args.initial_noise_beta,
         "episodes_per_round": args.episodes_per_round,
         "updates_per_round": args.updates_per_round,
         "validation_every": args.validation_every,
@@ -478,6 +479,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timesteps", type=int, required=True, help="environment steps in all (a rerun continues)")
     p.add_argument("--init-dataset", help="start from this dataset (a collect folder, Minari id or path)")
     p.add_argument("--initial-episodes", type=int, help="random episodes before the first model (default 1)")
+    p.add_argument(
+        "--initial-noise-beta",
+        type=float,
+        help="colour of the random episodes' actions: 0 white (uniform per step, default), 2 smooth sweeps",
+    )
     p.add_argument("--episodes-per-round", type=int, help="MPC episodes between trainings (default 1)")
     p.add_argument("--updates-per-round", type=int, help="gradient updates per training (default 4000)")
     p.add_argument(

@@ -52,6 +52,7 @@ from mbrl_gym.models.trainer import FitResult, Trainer, evaluate_model
 from mbrl_gym.planning.config import PlannerConfig, planner_preset
 from mbrl_gym.planning.learned import LearnedDynamics
 from mbrl_gym.planning.mpc_policy import MPCPolicy
+from mbrl_gym.planning.noise import colored_noise
 
 STATE_FILE = "agent_state.json"
 AGENT_FILE = "agent.json"
@@ -66,8 +67,14 @@ class AgentConfig(JsonConfig):
 
     Attributes:
         task: the suite task, e.g. ``"cartpole-swingup"``.
-        initial_episodes: random-action episodes (uniform in the action bounds) before the first model;
-            with an initial dataset none are run.
+        initial_episodes: random-action episodes before the first model; with an initial dataset none are run.
+        initial_noise_beta: the colour of those episodes' actions along time. 0 (the default) draws every
+            step uniformly within the bounds (white noise); beta > 0 draws 1/f^beta Gaussian noise along the
+            episode (iCEM's colored noise, as the planner samples) with the uniform draw's per-step variance,
+            clipped to the bounds, so the system moves in sweeps rather than jitters and one episode covers
+            far more of its states. Measured on reacher-hard (10 s, 3 seeds): white noise kept the wrist
+            within one side of its range and reached a joint limit in one episode of three; beta = 2 swept
+            the wrist to both limits and the shoulder over whole turns in each.
         episodes_per_round: MPC episodes between two trainings.
         updates_per_round: most gradient updates per round's training (``training.patience`` may stop it
             earlier).
@@ -99,6 +106,7 @@ class AgentConfig(JsonConfig):
 
     task: str
     initial_episodes: int = 1
+    initial_noise_beta: float = 0.0
     episodes_per_round: int = 1
     updates_per_round: int = 4000
     warm_start: bool = False
@@ -119,6 +127,10 @@ class AgentConfig(JsonConfig):
                 raise ValueError(f"AgentConfig.{name} must be >= 1, got {getattr(self, name)}")
         if self.initial_episodes < 0:
             raise ValueError(f"AgentConfig.initial_episodes must be >= 0, got {self.initial_episodes}")
+        if self.initial_noise_beta < 0:
+            raise ValueError(
+                f"AgentConfig.initial_noise_beta must be >= 0 (0: white noise), got {self.initial_noise_beta}"
+            )
         if self.validation_every < 2 and self.validation_every != 0:
             raise ValueError(
                 f"AgentConfig.validation_every must be >= 2 blocks, or 0 to hold none out, got {self.validation_every}"
@@ -136,9 +148,11 @@ class AgentConfig(JsonConfig):
             raise ValueError(f"AgentConfig.seed must be >= 0, got {self.seed}")
 
     def to_dict(self) -> dict[str, Any]:
-        """The fields as a dict; the model's ``angle_dims`` only where it is not empty (it came later), so the
-        folders of runs made before it still resume."""
+        """The fields as a dict; ``initial_noise_beta`` only where it is not 0 and the model's ``angle_dims``
+        only where it is not empty (they came later), so the folders of runs made before them still resume."""
         fields = super().to_dict()
+        if fields["initial_noise_beta"] == 0:
+            del fields["initial_noise_beta"]
         if fields["model"] is not None and not fields["model"]["angle_dims"]:
             del fields["model"]["angle_dims"]
         return fields
@@ -197,6 +211,31 @@ class UniformRandomPolicy:
         return self.rng.uniform(self.low, self.high, size=shape).astype(np.float32), state
 
 
+class ColoredNoisePolicy:
+    """Actions of 1/f^beta Gaussian noise along the episode (``planning.noise.colored_noise``), with the per-step
+    variance of a uniform draw within the bounds (a third of the half-range squared), clipped to the bounds.
+
+    A sequence of ``block_steps`` actions is drawn at once (the episode's length: noise this correlated is only
+    colored over the span it is drawn for) and a new one when it runs out. For one environment.
+    """
+
+    def __init__(self, low: np.ndarray, high: np.ndarray, beta: float, block_steps: int, seed: int):
+        self.low, self.high = np.asarray(low, np.float32), np.asarray(high, np.float32)
+        self.beta, self.block_steps = beta, block_steps
+        self.generator = torch.Generator().manual_seed(seed)
+        self.block, self.step = np.empty((0, *self.low.shape), np.float32), 0
+
+    def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic=False):
+        if self.step == len(self.block):
+            unit = colored_noise(self.beta, 1, self.block_steps, self.low.size, self.generator)[0].numpy()
+            middle, half = (self.high + self.low) / 2, (self.high - self.low) / 2
+            self.block = (middle + half * np.clip(unit / np.sqrt(3.0), -1, 1)).astype(np.float32)
+            self.step = 0
+        action = self.block[self.step]
+        self.step += 1
+        return action, state
+
+
 class MPCAgent:
     """Learns a dynamics ensemble from its own experience and acts with CEM-MPC on it.
 
@@ -238,6 +277,7 @@ class MPCAgent:
         if config.initial_episodes == 0 and init_dataset is None:
             raise ValueError("AgentConfig.initial_episodes is 0 and no init_dataset is given: the agent has no data")
         self.control_dt = float(base.control_dt)
+        self.episode_steps: int | None = base.max_episode_steps
         self.config = config.resolved(self.control_dt)
         self._check_steps()
         self.device = torch.device(device)
@@ -415,9 +455,12 @@ class MPCAgent:
         env_seed = derive_seed(self.config.seed, _ENV_STREAM, index)
         policy: Any
         if round_index == 0:
-            policy = UniformRandomPolicy(
-                self.spec.action_low, self.spec.action_high, derive_seed(self.config.seed, _RANDOM_STREAM, index)
-            )
+            random_seed = derive_seed(self.config.seed, _RANDOM_STREAM, index)
+            low, high, beta = self.spec.action_low, self.spec.action_high, self.config.initial_noise_beta
+            if beta == 0:
+                policy = UniformRandomPolicy(low, high, random_seed)
+            else:
+                policy = ColoredNoisePolicy(low, high, beta, self.episode_steps or 1000, random_seed)
         else:
             policy = self._mpc(round_index, derive_seed(self.config.seed, _PLANNER_STREAM, index))
         callback.on_rollout_start()

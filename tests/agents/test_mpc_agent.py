@@ -11,7 +11,9 @@ import pytest
 import torch
 
 from mbrl_gym.agents import AgentConfig, MPCAgent
+from mbrl_gym.agents.mpc_agent import _RANDOM_STREAM, ColoredNoisePolicy
 from mbrl_gym.data import TransitionLogger, load_episodes
+from mbrl_gym.data.wrappers import derive_seed
 from mbrl_gym.models import ModelConfig
 from mbrl_gym.planning import planner_preset
 
@@ -306,3 +308,34 @@ def test_validation_every_zero_trains_on_all_data_and_keeps_the_final_weights(tm
         tiny(validation_every=0, training=agent.config.training.replace(keep="best", patience=2))
     with pytest.raises(ValueError, match="or 0 to hold none out"):
         tiny(validation_every=1)
+
+
+def test_colored_noise_policy_sweeps_within_the_bounds_with_a_uniform_draws_variance():
+    low, high = np.array([-1.0, -3.0], np.float32), np.array([1.0, 1.0], np.float32)
+    policy = ColoredNoisePolicy(low, high, beta=2.0, block_steps=200, seed=0)
+    actions = np.stack([policy.predict(np.zeros(5))[0] for _ in range(200 * 40)])  # 40 blocks
+    assert actions.dtype == np.float32 and actions.shape == (8000, 2)
+    assert (actions >= low).all() and (actions <= high).all()
+    unit = (actions - (low + high) / 2) / ((high - low) / 2)  # in [-1, 1]
+    # A uniform draw in [-1, 1] has variance 1/3; clipping the tails takes a little off it.
+    assert 0.25 < unit.var(axis=0).min() and unit.var(axis=0).max() < 1 / 3 + 0.02
+    lag1 = [np.corrcoef(unit[:-1, i], unit[1:, i])[0, 1] for i in range(2)]
+    assert min(lag1) > 0.9  # sweeps, where white noise has no correlation from step to step
+    again = ColoredNoisePolicy(low, high, beta=2.0, block_steps=200, seed=0)
+    np.testing.assert_array_equal(np.stack([again.predict(None)[0] for _ in range(8000)]), actions)
+
+
+def test_initial_noise_beta_colours_the_random_episodes_actions(tmp_path):
+    agent = MPCAgent(TASK, tiny(initial_noise_beta=2.0, time_limit_s=1.0), out_dir=tmp_path / "run", verbose=0)
+    agent.learn(100)  # the random episode and its model
+    (episode,) = agent.episodes
+    steps = len(episode.actions)
+    expected = ColoredNoisePolicy(
+        agent.spec.action_low, agent.spec.action_high, 2.0, steps, derive_seed(3, _RANDOM_STREAM, 0)
+    )
+    np.testing.assert_array_equal(episode.actions, np.stack([expected.predict(None)[0] for _ in range(steps)]))
+    record = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert record["agent"]["initial_noise_beta"] == 2.0
+    assert "initial_noise_beta" not in tiny().to_dict()  # folders made before it still resume
+    with pytest.raises(ValueError, match="initial_noise_beta must be >= 0"):
+        tiny(initial_noise_beta=-1.0)
