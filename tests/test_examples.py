@@ -7,6 +7,7 @@ import math
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
@@ -31,7 +32,7 @@ def _in_tmp(tmp_path, monkeypatch):
 def test_every_example_has_a_smoke_test():
     tested = {"mpc_true_model", "collect_dataset", "train_and_plan", "model_learning_wrapper", "dyna_learned_env"}
     tested |= {"terminal_value_cartpole", "distill_cartpole", "uncertainty_penalty_cartpole", "compare_learning_runs"}
-    tested |= {"distill_refit"}
+    tested |= {"distill_refit", "random_episode_coverage"}
     scripts = {p.stem for p in EXAMPLES.glob("*.py") if not p.stem.startswith("torchrl_")}
     assert scripts <= tested, f"examples without a smoke test: {sorted(scripts - tested)}"
 
@@ -167,3 +168,13 @@ def test_compare_learning_runs(tmp_path):
     assert (tmp_path / "curves.png").stat().st_size > 0
     with pytest.raises(FileNotFoundError, match="no episodes/ folder"):
         example.main(["x=nowhere"])
+
+
+def test_random_episode_coverage():
+    result = load_example("random_episode_coverage").main(
+        ["--task", "reacher-easy", "--time-limit-s", "0.4", "--betas", "0", "2", "--episodes", "1"]
+    )
+    white, colored = result[(0.0, 0)], result[(2.0, 0)]
+    assert white["low"].shape == (6,) and 0 <= white["beyond"] <= 1
+    assert np.isfinite(white["low"]).all() and (white["low"] <= white["high"]).all()
+    assert not np.array_equal(white["high"], colored["high"])  # the colours act differently from one reset
