@@ -127,10 +127,15 @@ def test_fused_inference_rollout_equals_stepping_the_model(
     model.fit_statistics(obs, torch.randn(300, 2) * 0.5, obs + 0.02 * torch.randn(300, 4))
     obs0 = torch.randn(n_seq, 4)
     actions = torch.randn(5, n_seq, 6, 2) if per_member_actions else torch.randn(n_seq, 6, 2)
-    expected = obs0.expand(5, n_seq, 4)
-    steps = []
-    for t in range(6):  # the training path, one model.step at a time
-        expected = model.step(expected, actions[..., t, :].expand(5, n_seq, 2))
+    assert_fused_rollout_equals_stepping(model, obs0, actions, threads)
+
+
+def assert_fused_rollout_equals_stepping(model, obs0, actions, threads):
+    """The fused inference rollout (on ``threads`` threads) against the training path, one model.step at a time."""
+    n_members, (n_seq, obs_dim), n_steps = model.n_members, obs0.shape, actions.shape[-2]
+    expected, steps = obs0.expand(n_members, n_seq, obs_dim), []
+    for t in range(n_steps):
+        expected = model.step(expected, actions[..., t, :].expand(n_members, n_seq, actions.shape[-1]))
         steps.append(expected)
     expected = torch.stack(steps, dim=2).detach()
     previous = torch.get_num_threads()
@@ -140,7 +145,7 @@ def test_fused_inference_rollout_equals_stepping_the_model(
             fused = model.rollout(obs0, actions)
     finally:
         torch.set_num_threads(previous)
-    assert fused.shape == (5, n_seq, 6, 4)
+    assert fused.shape == (n_members, n_seq, n_steps, obs_dim)
     torch.testing.assert_close(fused, expected, rtol=1e-4, atol=1e-5)
 
 
@@ -249,20 +254,7 @@ def test_a_full_turn_of_an_angle_changes_no_prediction_but_the_angle_itself(kind
 )
 def test_fused_rollout_with_angle_inputs_equals_stepping_the_model(kind, threads, n_seq):
     model = angle_model(kind, hidden=(32, 32))
-    obs0, actions = torch.randn(n_seq, 4) * 10, torch.randn(n_seq, 6, 2)
-    expected, steps = obs0.expand(5, n_seq, 4), []
-    for t in range(6):
-        expected = model.step(expected, actions[:, t].expand(5, n_seq, 2))
-        steps.append(expected)
-    expected = torch.stack(steps, dim=2).detach()
-    previous = torch.get_num_threads()
-    torch.set_num_threads(threads)
-    try:
-        with torch.inference_mode():
-            fused = model.rollout(obs0, actions)
-    finally:
-        torch.set_num_threads(previous)
-    torch.testing.assert_close(fused, expected, rtol=1e-4, atol=1e-5)
+    assert_fused_rollout_equals_stepping(model, torch.randn(n_seq, 4) * 10, torch.randn(n_seq, 6, 2), threads)
 
 
 def test_refit_statistics_with_angle_inputs_keeps_the_predictions():
