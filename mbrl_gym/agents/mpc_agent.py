@@ -74,7 +74,8 @@ class AgentConfig(JsonConfig):
             clipped to the bounds, so the system moves in sweeps rather than jitters and one episode covers
             far more of its states. Measured on reacher-hard (10 s, 3 seeds): white noise kept the wrist
             within one side of its range and reached a joint limit in one episode of three; beta = 2 swept
-            the wrist to both limits and the shoulder over whole turns in each.
+            the wrist to both limits and the shoulder over whole turns in each (the loop's scores did not
+            rise measurably with it over three seeds: docs/results.md).
         episodes_per_round: MPC episodes between two trainings.
         updates_per_round: most gradient updates per round's training (``training.patience`` may stop it
             earlier).
