@@ -417,6 +417,8 @@ class MPCAgent:
                     f"{path} is not an MPCAgent run folder (no agent config.json); give a saved agent's .zip"
                 )
             config = AgentConfig.from_dict(record["agent"])
+            # The folder's record names the dataset the run started from; it is part of what the folder holds.
+            kwargs.setdefault("init_dataset", record.get("init_dataset"))
             return cls(config.task if env is None else env, config, out_dir=path, **kwargs)
         try:
             with zipfile.ZipFile(path) as archive:

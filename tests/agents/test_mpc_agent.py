@@ -172,6 +172,19 @@ def test_an_initial_dataset_replaces_the_random_episodes(trained, tmp_path):
     assert started.num_timesteps == 50
 
 
+def test_a_run_folder_started_from_a_dataset_loads(trained, tmp_path):
+    # distill --agent loads a folder this way: the demo's agent starts from its collected dataset.
+    _, out = trained
+    dataset = out / "dataset" / f"mbrl_gym/{TASK}-mpc-agent-v0"
+    started = MPCAgent(TASK, tiny(), out_dir=tmp_path / "from-data", init_dataset=dataset, verbose=0)
+    started.learn(1)
+    loaded = MPCAgent.load(tmp_path / "from-data", verbose=0)
+    assert loaded.init_dataset == str(dataset) and len(loaded.episodes) == 4
+    same_weights(loaded.model, started.model)
+    observation = started.episodes[-1].observations[0]
+    np.testing.assert_array_equal(loaded.predict(observation)[0], started.predict(observation)[0])
+
+
 def test_bad_inputs_are_named():
     with pytest.raises(ValueError, match="unknown task"):
         AgentConfig(task="cartpole-swingupp")
