@@ -39,6 +39,8 @@ class DemoConfig(JsonConfig):
         n_snapshots: agent snapshots rolled out into the dataset (the first acts almost at random).
         episodes_per_snapshot: recorded episodes per snapshot.
         model_updates: gradient updates of each training (the first on the dataset, then one per round).
+        warm_start: each round's training continues from the previous round's weights (``AgentConfig.warm_start``)
+            instead of training a fresh ensemble.
         multi_step_horizon: H of the multi-step loss (None: the agent's default, Table 1's capped at 5).
         n_members: ensemble members.
         n_particles: the planner's particles (Table 1's other settings); fewer than Table 1's 200 keep
@@ -57,6 +59,7 @@ class DemoConfig(JsonConfig):
     n_snapshots: int = 3
     episodes_per_snapshot: int = 4
     model_updates: int = 2000
+    warm_start: bool = False
     multi_step_horizon: int | None = None
     n_members: int = 5
     n_particles: int = 100
@@ -107,23 +110,30 @@ class DemoConfig(JsonConfig):
 
 def run_demo(config: DemoConfig, out_dir: str | Path = "runs/demo", progress: bool = True) -> dict[str, Any]:
     """Run (or resume) the demo into ``out_dir`` and return its summary; prints the table."""
-    from mbrl_gym.planning.config import TRUE_MODEL
-
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_json(out / "demo_config.json", config.to_dict())
     timings: dict[str, float] = {}
     planner = demo_planner(config)
 
+    # The true model's reference episode does not need the dataset: where the cores allow, it plans in a second
+    # process while this one collects (two 1-thread jobs side by side each keep most of their speed alone).
     started = time.perf_counter()
-    print(f"[1/3] collecting a {config.n_snapshots}-snapshot SAC dataset ({config.sac_timesteps} training steps)")
-    collected = _collect(config, planner, out / "data", progress)
-    timings["collect_s"] = time.perf_counter() - started
-
-    started = time.perf_counter()
-    print("[2/3] planning with the true model")
-    true = _evaluate(config, planner, TRUE_MODEL, out / "evaluate-true", progress)
-    timings["evaluate_true_s"] = time.perf_counter() - started
+    true_stage = _TrueModelStage(config, planner, out / "evaluate-true", progress)
+    beside = (
+        " (the true model plans its reference episode beside it, in a second process)" if true_stage.parallel else ""
+    )
+    print(
+        f"[1/3] collecting a {config.n_snapshots}-snapshot SAC dataset ({config.sac_timesteps} training steps){beside}"
+    )
+    try:
+        collected = _collect(config, planner, out / "data", progress)
+        timings["collect_s"] = time.perf_counter() - started
+        print("[2/3] planning with the true model" + (": waiting for it" if true_stage.parallel else ""))
+        true, timings["evaluate_true_s"] = true_stage.result()
+    finally:
+        true_stage.close()
+    timings["collect_and_true_wall_s"] = time.perf_counter() - started
     target = config.target_ratio * true["task_score"]["mean"]
 
     started = time.perf_counter()
@@ -192,6 +202,57 @@ def _evaluate(config: DemoConfig, planner: PlannerConfig, model: str, out: Path,
     return evaluate(evaluation, planner, out, progress=progress)
 
 
+class _TrueModelStage:
+    """Stage 2, the true model's reference episode: started at once in a spawned process where this process's
+    threads fit twice into the cores it may use (spawn, not fork: forking a process that runs torch's and
+    MuJoCo's threads can deadlock), else run in this process when its result is asked for. ``close`` stops
+    the process if the demo ends before it (an error or Ctrl-C while collecting)."""
+
+    def __init__(self, config: DemoConfig, planner: PlannerConfig, out: Path, progress: bool):
+        import torch
+
+        from mbrl_gym.common.threads import available_cores
+
+        self.args = (config, planner, out)
+        self.progress = progress
+        threads = torch.get_num_threads()
+        self.parallel = available_cores() >= 2 * threads
+        self.pool: Any = None
+        if self.parallel:
+            import multiprocessing
+
+            from mbrl_gym.common.threads import configure_threads
+
+            self.pool = multiprocessing.get_context("spawn").Pool(1, configure_threads, (threads,))
+            self.pending = self.pool.apply_async(_timed_true_model_episode, (*self.args, False))
+
+    def result(self) -> tuple[dict[str, Any], float]:
+        """The evaluation's summary and the seconds it took (its own time, not the wait for it)."""
+        if self.pool is None:
+            return _timed_true_model_episode(*self.args, self.progress)
+        result = self.pending.get()
+        self.pool.close()
+        self.pool.join()
+        self.pool = None
+        return result
+
+    def close(self) -> None:
+        if self.pool is not None:
+            self.pool.terminate()
+            self.pool.join()
+            self.pool = None
+
+
+def _timed_true_model_episode(
+    config: DemoConfig, planner: PlannerConfig, out: Path, progress: bool
+) -> tuple[dict[str, Any], float]:
+    from mbrl_gym.planning.config import TRUE_MODEL
+
+    started = time.perf_counter()
+    summary = _evaluate(config, planner, TRUE_MODEL, out, progress)
+    return summary, time.perf_counter() - started
+
+
 def _loop(config: DemoConfig, planner: PlannerConfig, out: Path, target: float, progress: bool) -> MPCAgent:
     """Stage 3: the agent, one MPC episode per round, until an episode reaches ``target`` or the rounds end."""
     from mbrl_gym.agents import AgentConfig, MPCAgent
@@ -199,6 +260,7 @@ def _loop(config: DemoConfig, planner: PlannerConfig, out: Path, target: float, 
     agent_config = AgentConfig(
         task=config.task,
         updates_per_round=config.model_updates,
+        warm_start=config.warm_start,
         planner=planner,
         time_limit_s=config.episode_s,
         seed=config.seed,

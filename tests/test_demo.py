@@ -1,5 +1,7 @@
 import json
 
+import torch
+
 from mbrl_gym.demo import DemoConfig, format_table, run_demo
 
 
@@ -33,3 +35,28 @@ def test_quick_demo_runs_the_whole_pipeline_and_resumes(tmp_path, capsys):
 def test_the_loop_stops_once_the_target_is_reached(tmp_path):
     summary = run_demo(DemoConfig.quick(target_ratio=1e-9, max_rounds=3), tmp_path / "demo", progress=False)
     assert len(summary["rounds"]) == 1  # the offline model's episode already scores above ~0
+
+
+def test_the_true_model_stage_beside_the_collection_equals_it_run_in_this_process(tmp_path, monkeypatch):
+    import mbrl_gym.common.threads
+    from mbrl_gym.demo import _TrueModelStage, demo_planner
+
+    monkeypatch.setattr(torch, "get_num_threads", lambda: 1)  # the stage's threads: 1, as the thread policy gives
+    config = DemoConfig.quick()
+    planner = demo_planner(config)
+    beside = _TrueModelStage(config, planner, tmp_path / "beside", progress=False)
+    assert beside.parallel == (mbrl_gym.common.threads.available_cores() >= 2)
+    summary, seconds = beside.result()
+    assert seconds > 0 and summary["model"] == "true"
+    with monkeypatch.context() as one_core:  # no room for a second process
+        one_core.setattr(mbrl_gym.common.threads, "available_cores", lambda: 1)
+        inline = _TrueModelStage(config, planner, tmp_path / "inline", progress=False)
+        assert not inline.parallel
+        assert inline.result()[0]["task_score"] == summary["task_score"]
+    # Stopped while it plans (the demo failed or was interrupted while collecting): a rerun resumes the folder.
+    stopped = _TrueModelStage(config, planner, tmp_path / "stopped", progress=False)
+    stopped.close()
+    assert (
+        _TrueModelStage(config, planner, tmp_path / "stopped", progress=False).result()[0]["task_score"]
+        == (summary["task_score"])
+    )
