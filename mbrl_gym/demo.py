@@ -10,6 +10,10 @@ so a second run only prints the table.
 
 from __future__ import annotations
 
+import json
+import os
+import subprocess
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -203,44 +207,58 @@ def _evaluate(config: DemoConfig, planner: PlannerConfig, model: str, out: Path,
 
 
 class _TrueModelStage:
-    """Stage 2, the true model's reference episode: started at once in a spawned process where this process's
-    threads fit twice into the cores it may use (spawn, not fork: forking a process that runs torch's and
-    MuJoCo's threads can deadlock), else run in this process when its result is asked for. ``close`` stops
-    the process if the demo ends before it (an error or Ctrl-C while collecting)."""
+    """Stage 2, the true model's reference episode: started at once in a child Python process where this
+    process's threads fit twice into the cores it may use, else run in this process when its result is asked
+    for. The child is a fresh interpreter (``python -c``), not a multiprocessing worker, so a user's script
+    that calls ``run_demo`` needs no ``if __name__ == "__main__"`` guard. ``close`` stops a child still
+    running (the demo failed or was interrupted while collecting); its folder resumes on the next run."""
 
     def __init__(self, config: DemoConfig, planner: PlannerConfig, out: Path, progress: bool):
         import torch
 
         from mbrl_gym.common.threads import available_cores
 
-        self.args = (config, planner, out)
-        self.progress = progress
+        self.config, self.planner, self.out, self.progress = config, planner, out, progress
         threads = torch.get_num_threads()
         self.parallel = available_cores() >= 2 * threads
-        self.pool: Any = None
+        self.child: subprocess.Popen[str] | None = None
         if self.parallel:
-            import multiprocessing
-
-            from mbrl_gym.common.threads import configure_threads
-
-            self.pool = multiprocessing.get_context("spawn").Pool(1, configure_threads, (threads,))
-            self.pending = self.pool.apply_async(_timed_true_model_episode, (*self.args, False))
+            code = "import sys; from mbrl_gym.demo import _true_model_child; _true_model_child(*sys.argv[1:])"
+            self.child = subprocess.Popen(
+                [sys.executable, "-c", code, config.to_json(), str(out), str(threads)],
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+                env={**os.environ, "OMP_NUM_THREADS": str(threads)},
+            )
 
     def result(self) -> tuple[dict[str, Any], float]:
         """The evaluation's summary and the seconds it took (its own time, not the wait for it)."""
-        if self.pool is None:
-            return _timed_true_model_episode(*self.args, self.progress)
-        result = self.pending.get()
-        self.pool.close()
-        self.pool.join()
-        self.pool = None
-        return result
+        if self.child is None:
+            return _timed_true_model_episode(self.config, self.planner, self.out, self.progress)
+        stdout, stderr = self.child.communicate()
+        code, self.child = self.child.returncode, None
+        if code != 0:
+            raise RuntimeError(f"the true-model stage failed in its own process (exit code {code}):\n{stderr[-3000:]}")
+        seconds = float(json.loads(stdout.strip().splitlines()[-1])["seconds"])
+        # Its episodes are in the folder now: this reads them back (and checks they are this config's).
+        return _timed_true_model_episode(self.config, self.planner, self.out, False)[0], seconds
 
     def close(self) -> None:
-        if self.pool is not None:
-            self.pool.terminate()
-            self.pool.join()
-            self.pool = None
+        if self.child is not None:
+            self.child.kill()
+            self.child.communicate()
+            self.child = None
+
+
+def _true_model_child(config_json: str, out: str, threads: str) -> None:
+    """The child process of ``_TrueModelStage``: plans the episode, prints its time as JSON."""
+    from mbrl_gym.common.threads import configure_threads
+
+    configure_threads(int(threads))
+    config = DemoConfig.from_dict(json.loads(config_json))
+    seconds = _timed_true_model_episode(config, demo_planner(config), Path(out), False)[1]
+    print(json.dumps({"seconds": seconds}))
 
 
 def _timed_true_model_episode(
