@@ -296,6 +296,14 @@ def _loop(config: DemoConfig, planner: PlannerConfig, out: Path, target: float, 
     agent = MPCAgent(
         config.task, agent_config, out_dir=out / "agent", init_dataset=out / "data", verbose=0, progress=progress
     )
+
+    def last_episode(local_vars: dict[str, Any], global_vars: dict[str, Any]) -> bool:
+        """Stops the agent at the end of the episode that ends the loop, so that no model is trained after it."""
+        if not local_vars["dones"][0]:
+            return True
+        acted = sum(1 for e in agent.episodes if "source" not in e.metadata) + 1
+        return local_vars["infos"][0]["task_score"] < target and acted < config.max_rounds
+
     while True:
         acted = [e for e in agent.episodes if "source" not in e.metadata]
         if acted:
@@ -305,7 +313,8 @@ def _loop(config: DemoConfig, planner: PlannerConfig, out: Path, target: float, 
             )
         if (acted and acted[-1].metadata["task_score"] >= target) or len(acted) >= config.max_rounds:
             return agent
-        agent.learn(agent.num_timesteps + 1)  # one more round: an episode with the current model, then retrain
+        # One more round: an episode with the current model, then (unless it ends the loop) retrain.
+        agent.learn(agent.num_timesteps + 1, callback=last_episode)
 
 
 def _round_rows(agent: MPCAgent) -> list[dict[str, Any]]:

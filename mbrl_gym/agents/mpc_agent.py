@@ -320,7 +320,9 @@ class MPCAgent:
         Args:
             total_timesteps: environment steps, counting every earlier ``learn`` and the resumed run's.
             callback: SB3 callback(s) (a ``BaseCallback``, a list of them, or a function of
-                ``(locals, globals)``); called at every environment step.
+                ``(locals, globals)``); called at every environment step. Returning False stops ``learn``: an
+                episode stopped before its end is not kept; one stopped at its last step is, and its round's
+                training is left to the next ``learn`` call (as a killed run's would be).
             log_interval: rounds between logger dumps (scores, model validation, replan time, data size).
             tb_log_name: name of the TensorBoard run.
             progress_bar: a tqdm bar over the environment steps.
@@ -444,17 +446,21 @@ class MPCAgent:
             wanted = self.config.episodes_per_round
         done = sum(1 for e in self.episodes if e.metadata.get("round") == round_index and "source" not in e.metadata)
         for _ in range(wanted - done):
-            episode = self._run_episode(len(self.episodes), round_index, callback)
-            if episode is None:
+            episode, go_on = self._run_episode(len(self.episodes), round_index, callback)
+            if episode is not None:
+                self._keep(episode)
+            if not go_on:
+                if episode is not None and self.folder is not None:
+                    self._write_state()  # the dataset and the plot hold the kept episode before its round trains
                 return False
-            self._keep(episode)
         return True
 
     def _round_started(self, round_index: int) -> bool:
         return any(e.metadata.get("round") == round_index and "source" not in e.metadata for e in self.episodes)
 
-    def _run_episode(self, index: int, round_index: int, callback: Any) -> Episode | None:
-        """Episode ``index`` of the agent's data, from its own seeds; None where a callback stopped it."""
+    def _run_episode(self, index: int, round_index: int, callback: Any) -> tuple[Episode | None, bool]:
+        """Episode ``index`` of the agent's data, from its own seeds, and whether to go on. A callback that stops
+        at the episode's last step keeps it (it is whole); one that stops before gives None (nothing kept)."""
         env_seed = derive_seed(self.config.seed, _ENV_STREAM, index)
         policy: Any
         if round_index == 0:
@@ -483,13 +489,14 @@ class MPCAgent:
             callback.update_locals(
                 {"actions": action, "new_obs": new_obs, "rewards": step_rewards, "dones": dones, "infos": infos}
             )
-            if not callback.on_step():
+            done = bool(dones[0])
+            go_on = callback.on_step()
+            if not go_on and not done:
                 self.num_timesteps -= len(actions) + 1  # the unfinished episode is not kept
-                return None
+                return None, False
             actions.append(action[0])
             rewards.append(float(step_rewards[0]))
             task_rewards.append(float(infos[0].get("task_reward", np.nan)))
-            done = bool(dones[0])
             observations.append(infos[0]["terminal_observation"] if done else new_obs[0])
             self._last_obs, self._last_episode_starts = new_obs, dones
             if done:
@@ -505,7 +512,7 @@ class MPCAgent:
             replans = [d.planning_time_s for d in history if d.replanned]
             gaps = [d.reward_discrepancy for d in history if d.reward_discrepancy is not None]
             metadata.update(replan_time_s=float(np.median(replans)), reward_discrepancy=float(np.mean(gaps)))
-        return Episode(
+        episode = Episode(
             observations=np.stack(observations).astype(np.float32),
             actions=np.stack(actions),
             rewards=np.asarray(rewards, dtype=np.float64),
@@ -516,6 +523,7 @@ class MPCAgent:
             seed=env_seed,
             metadata=metadata,
         )
+        return episode, go_on
 
     def _mpc(self, mpc_round: int, seed: int) -> MPCPolicy:
         """MPC with the current model, as planned in round ``mpc_round``, seeded with ``seed``."""

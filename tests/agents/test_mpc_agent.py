@@ -142,6 +142,26 @@ def test_sb3_callbacks_see_every_step(tmp_path):
     assert stopped.num_timesteps == 50
 
 
+def test_a_callback_that_stops_at_an_episodes_end_keeps_it_and_leaves_its_training(tmp_path):
+    def stop_after_the_first_mpc_episode(local_vars, global_vars):
+        agent = local_vars["self"]
+        return not (agent.rounds and local_vars["dones"][0])
+
+    out = tmp_path / "run"
+    stopped = MPCAgent(TASK, tiny(), out_dir=out, verbose=0)
+    stopped.learn(1000, callback=stop_after_the_first_mpc_episode)
+    assert [len(e) for e in stopped.episodes] == [50, 50] and stopped.num_timesteps == 100
+    assert len(stopped.rounds) == 1  # the MPC episode is kept, its round not trained
+    assert len(list(load_episodes(out / "dataset" / f"mbrl_gym/{TASK}-mpc-agent-v0"))) == 2
+    # The next learn trains that round first; the run ends as an uninterrupted one does.
+    resumed = MPCAgent(TASK, tiny(), out_dir=out, verbose=0)
+    resumed.learn(150)
+    uninterrupted = MPCAgent(TASK, tiny(), verbose=0)
+    uninterrupted.learn(150)
+    same_episodes(resumed.episodes, uninterrupted.episodes)
+    same_weights(resumed.model, uninterrupted.model)
+
+
 def test_a_rerun_continues_and_another_config_is_refused(trained, tmp_path):
     agent, out = trained
     again = MPCAgent(TASK, tiny(), out_dir=out, verbose=0)
