@@ -15,7 +15,8 @@ def test_quick_demo_runs_the_whole_pipeline_and_resumes(tmp_path, capsys):
     assert true["model"] == "true"
     # The agent started from the dataset's episodes, then planned one episode per round.
     agent_state = json.loads((out / "agent" / "agent_state.json").read_text())
-    assert [r["round"] for r in agent_state["rounds"]] == [0, 1, 2]
+    # Rounds 0 and 1 trained the models of the two MPC episodes; none is trained after the last episode.
+    assert [r["round"] for r in agent_state["rounds"]] == [0, 1]
     assert len(summary["rounds"]) == config.max_rounds == 2
     episode_files = sorted((out / "agent" / "episodes").glob("*.npz"))
     assert len(episode_files) == 2 * 2 + 2  # 2 snapshots x 2 episodes of SAC data, then 2 MPC episodes
