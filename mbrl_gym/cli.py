@@ -75,7 +75,7 @@ def _cmd_envs(args: argparse.Namespace) -> int:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from mbrl_gym.demo import DemoConfig, run_demo
+    from mbrl_gym.demo import DemoConfig, default_demo_threads, run_demo
     from mbrl_gym.envs.task_spec import get_task_spec
 
     config = (
@@ -90,6 +90,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
             "batched_reward"
         )
     out = _check_out(args.out or f"runs/demo/{args.task}{'-quick' if args.quick else ''}")
+    if args.threads is None:
+        args.threads = default_demo_threads()
     _threads(args)
     run_demo(config, out, progress=not args.no_progress)
     return 0

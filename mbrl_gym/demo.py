@@ -62,8 +62,8 @@ class DemoConfig(JsonConfig):
     sac_timesteps: int = 6000
     n_snapshots: int = 3
     episodes_per_snapshot: int = 4
-    model_updates: int = 2000
-    warm_start: bool = False
+    model_updates: int = 1000
+    warm_start: bool = True
     multi_step_horizon: int | None = None
     n_members: int = 5
     n_particles: int = 100
@@ -169,6 +169,18 @@ def run_demo(config: DemoConfig, out_dir: str | Path = "runs/demo", progress: bo
     print(format_table(summary, config))
     print(f"results, plots and TensorBoard logs in {out}  (tensorboard --logdir {out})")
     return summary
+
+
+def default_demo_threads() -> int:
+    """The demo's threads where none are given: ``OMP_NUM_THREADS`` where set, else 2 where the process may use
+    2 or more cores. The demo is meant to run alone, and alone 2 threads are faster than 1 at every stage; the
+    thread policy's half the cores (``common.threads``) is for jobs side by side. More than 2 is not measured."""
+    from mbrl_gym.common.threads import available_cores
+
+    configured = os.environ.get("OMP_NUM_THREADS", "").strip()
+    if configured.isdigit() and int(configured) >= 1:
+        return int(configured)
+    return min(2, available_cores())
 
 
 def demo_planner(config: DemoConfig) -> PlannerConfig:
