@@ -35,7 +35,7 @@ if TYPE_CHECKING:
 
 @dataclass(frozen=True)
 class DemoConfig(JsonConfig):
-    """Sizes of the demo's stages (defaults: about 16 minutes on 2 idle CPU cores with all 6 rounds, docs/results.md).
+    """Sizes of the demo's stages (defaults: about 9 minutes on 2 idle CPU cores with all 6 rounds, docs/results.md).
 
     Attributes:
         task: the task.
