@@ -70,7 +70,8 @@ def allow_headless(physics: Any) -> Any:
         try:
             physics_class._make_rendering_contexts(physics)
         except Exception as error:  # a backend named but not usable (library missing, no display, ...)
-            physics._render_error = error
+            # Kept without its traceback, whose frames hold the physics: stored on the physics, that is a cycle.
+            physics._render_error = error.with_traceback(None)
 
     def render_or_explain(*args: Any, **kwargs: Any) -> Any:
         physics = physics_ref()
@@ -79,7 +80,12 @@ def allow_headless(physics: Any) -> Any:
         physics.contexts  # noqa: B018  (makes the contexts, or records why it cannot)
         error = render_unavailable_error(physics)
         if error is not None:
-            raise error
+            # A raised exception held by a local of the frame it was raised in is a cycle (error -> traceback
+            # -> this frame -> error) that would keep the physics for the cyclic GC: drop the local as it goes.
+            try:
+                raise error
+            finally:
+                del error
         return physics_class.render(physics, *args, **kwargs)
 
     physics._render_error = None

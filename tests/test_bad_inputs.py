@@ -246,6 +246,7 @@ class _Stop(Exception):
 @pytest.mark.parametrize("command", sorted(COMPUTING))
 def test_every_computing_command_configures_its_threads_before_any_work(command, tmp_path, monkeypatch):
     import mbrl_gym.common.threads as threads_module
+    from mbrl_gym.demo import default_demo_threads
 
     calls = []
 
@@ -259,7 +260,9 @@ def test_every_computing_command_configures_its_threads_before_any_work(command,
         main([*COMPUTING[command], "--threads", "3", "--out", str(out), "--no-progress"])
     with pytest.raises(_Stop):
         main([*COMPUTING[command], "--out", str(out), "--no-progress"])
-    assert calls == [3, None] and not out.exists()
+    # None: the thread policy; the demo, meant to run alone, takes its own default (2 where there are 2 cores).
+    default = default_demo_threads() if command == "demo" else None
+    assert calls == [3, default] and not out.exists()
 
 
 def test_evaluate_threads_reach_the_simulator_and_default_to_the_policy(tmp_path, monkeypatch):

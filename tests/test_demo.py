@@ -61,3 +61,15 @@ def test_the_true_model_stage_beside_the_collection_equals_it_run_in_this_proces
         _TrueModelStage(config, planner, tmp_path / "stopped", progress=False).result()[0]["task_score"]
         == (summary["task_score"])
     )
+
+
+def test_the_demo_takes_two_threads_where_there_are_two_cores_unless_told(monkeypatch):
+    import mbrl_gym.common.threads
+    from mbrl_gym.demo import default_demo_threads
+
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    for cores, threads in [(1, 1), (2, 2), (16, 2)]:
+        monkeypatch.setattr(mbrl_gym.common.threads, "available_cores", lambda cores=cores: cores)
+        assert default_demo_threads() == threads
+    monkeypatch.setenv("OMP_NUM_THREADS", "3")
+    assert default_demo_threads() == 3

@@ -67,7 +67,8 @@ def test_the_quick_demo_repeats_bit_for_bit_in_two_fresh_processes(tmp_path):
         np.testing.assert_array_equal(value, data_b[key], err_msg=key)
 
     models_a = sorted((tmp_path / "a" / "agent" / "rounds").rglob("model.pt"))
-    assert len(models_a) == len(first["rounds"]) + 1  # the offline model, then one per round of the loop
+    # The offline model, then one per round of the loop but the last (nothing is trained after the last episode).
+    assert len(models_a) == len(first["rounds"])
     for path in models_a:
         weights_a = torch.load(path, map_location="cpu", weights_only=False)["state_dict"]
         other = tmp_path / "b" / path.relative_to(tmp_path / "a")
