@@ -14,6 +14,7 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -121,7 +122,7 @@ def run_demo(config: DemoConfig, out_dir: str | Path = "runs/demo", progress: bo
     planner = demo_planner(config)
 
     # The true model's reference episode does not need the dataset: where the cores allow, it plans in a second
-    # process while this one collects (two 1-thread jobs side by side each keep most of their speed alone).
+    # process while this one collects (what that saves depends on how much the two slow each other: results.md).
     started = time.perf_counter()
     true_stage = _TrueModelStage(config, planner, out / "evaluate-true", progress)
     beside = (
@@ -236,10 +237,13 @@ class _TrueModelStage:
         self.child: subprocess.Popen[str] | None = None
         if self.parallel:
             code = "import sys; from mbrl_gym.demo import _true_model_child; _true_model_child(*sys.argv[1:])"
+            # Its output goes to a file, not a pipe: a pipe nobody reads while this process collects could fill
+            # and stall the child.
+            self.output = tempfile.TemporaryFile(mode="w+")
             self.child = subprocess.Popen(
                 [sys.executable, "-c", code, config.to_json(), str(out), str(threads)],
-                stdout=subprocess.PIPE,
-                stderr=subprocess.PIPE,
+                stdout=self.output,
+                stderr=subprocess.STDOUT,
                 text=True,
                 env={**os.environ, "OMP_NUM_THREADS": str(threads)},
             )
@@ -248,18 +252,23 @@ class _TrueModelStage:
         """The evaluation's summary and the seconds it took (its own time, not the wait for it)."""
         if self.child is None:
             return _timed_true_model_episode(self.config, self.planner, self.out, self.progress)
-        stdout, stderr = self.child.communicate()
-        code, self.child = self.child.returncode, None
+        code, self.child = self.child.wait(), None
+        self.output.seek(0)
+        output = self.output.read()
+        self.output.close()
         if code != 0:
-            raise RuntimeError(f"the true-model stage failed in its own process (exit code {code}):\n{stderr[-3000:]}")
-        seconds = float(json.loads(stdout.strip().splitlines()[-1])["seconds"])
+            raise RuntimeError(f"the true-model stage failed in its own process (exit code {code}):\n{output[-3000:]}")
+        # The child's last line of its own; anything printed at its exit (warnings) may follow it.
+        timing = next(line for line in reversed(output.splitlines()) if line.startswith('{"seconds"'))
+        seconds = float(json.loads(timing)["seconds"])
         # Its episodes are in the folder now: this reads them back (and checks they are this config's).
         return _timed_true_model_episode(self.config, self.planner, self.out, False)[0], seconds
 
     def close(self) -> None:
         if self.child is not None:
             self.child.kill()
-            self.child.communicate()
+            self.child.wait()
+            self.output.close()
             self.child = None
 
 
