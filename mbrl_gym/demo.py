@@ -176,12 +176,9 @@ def default_demo_threads() -> int:
     """The demo's threads where none are given: ``OMP_NUM_THREADS`` where set, else 2 where the process may use
     2 or more cores. The demo is meant to run alone, and alone 2 threads are faster than 1 at every stage; the
     thread policy's half the cores (``common.threads``) is for jobs side by side. More than 2 is not measured."""
-    from mbrl_gym.common.threads import available_cores
+    from mbrl_gym.common.threads import available_cores, configured_threads
 
-    configured = os.environ.get("OMP_NUM_THREADS", "").strip()
-    if configured.isdigit() and int(configured) >= 1:
-        return int(configured)
-    return min(2, available_cores())
+    return configured_threads() or min(2, available_cores())
 
 
 def demo_planner(config: DemoConfig) -> PlannerConfig:

@@ -28,13 +28,16 @@ def available_cores() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+def configured_threads() -> int | None:
+    """``OMP_NUM_THREADS`` where it is set to a positive integer, else None."""
+    configured = os.environ.get("OMP_NUM_THREADS", "").strip()
+    return int(configured) if configured.isdigit() and int(configured) >= 1 else None
+
+
 def default_threads() -> int:
     """The thread count a job uses when none is given: ``OMP_NUM_THREADS`` where it is set to a positive
     integer, else half the cores this process may use (at least 1)."""
-    configured = os.environ.get("OMP_NUM_THREADS", "").strip()
-    if configured.isdigit() and int(configured) >= 1:
-        return int(configured)
-    return max(1, available_cores() // 2)
+    return configured_threads() or max(1, available_cores() // 2)
 
 
 def prefer_passive_waits() -> bool:
@@ -75,4 +78,11 @@ def configure_threads(n_threads: int | None = None) -> int:
     return threads
 
 
-__all__ = ["available_cores", "default_threads", "prefer_passive_waits", "check_threads", "configure_threads"]
+__all__ = [
+    "available_cores",
+    "configured_threads",
+    "default_threads",
+    "prefer_passive_waits",
+    "check_threads",
+    "configure_threads",
+]
