@@ -285,13 +285,21 @@ def _cmd_learn(args: argparse.Namespace) -> int:
     config = AgentConfig(task=args.task, seed=args.seed, **{k: v for k, v in fields.items() if v is not None})
     if args.warm_start:
         config = config.replace(warm_start=True)
-    if args.uncertainty_penalty is not None or args.n_particles is not None:
+    if args.uncertainty_penalty is not None or args.n_particles is not None or args.horizon_s is not None:
         from mbrl_gym.planning.config import planner_preset
 
-        overrides = {"uncertainty_penalty": args.uncertainty_penalty, "n_particles": args.n_particles}
+        overrides = {
+            "uncertainty_penalty": args.uncertainty_penalty,
+            "n_particles": args.n_particles,
+            "horizon_s": args.horizon_s,
+        }
         config = config.replace(
             planner=planner_preset(args.task, **{k: v for k, v in overrides.items() if v is not None})
         )
+    if args.terminal_value:
+        from mbrl_gym.agents import ValueConfig
+
+        config = config.replace(value=ValueConfig(n_updates=args.value_updates))
     if args.optimism_rounds:
         config = config.replace(uncertainty_penalty_by_round=(-abs(args.optimism),) * args.optimism_rounds)
     if args.keep == "last":
@@ -504,6 +512,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--optimism", type=float, default=0.0, help="lambda magnitude of the optimistic first rounds")
     p.add_argument("--optimism-rounds", type=int, default=0, help="MPC rounds planned with -|--optimism|")
     p.add_argument("--n-particles", type=int, help="override the preset's particles")
+    p.add_argument("--horizon-s", type=float, help="planning horizon in s (default: Table 1's)")
+    p.add_argument(
+        "--terminal-value",
+        action="store_true",
+        help="refit a value V on the data every round and add it at the end of each plan (use a short --horizon-s)",
+    )
+    p.add_argument(
+        "--value-updates", type=int, default=2000, help="V's updates per round, from the last round's V (default 2000)"
+    )
     p.add_argument("--control-dt", type=float, help="env control step in s (default: Table 1 replan interval)")
     p.add_argument("--step-s", type=float, help="control, replan and model step in s, all at once (default: Table 1's)")
     p.add_argument("--time-limit-s", type=float, help="episode length in s (default: dm_control's)")

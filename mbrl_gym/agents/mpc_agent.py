@@ -10,7 +10,9 @@ it acts with ``MPCPolicy`` over ``LearnedDynamics``. One round of ``learn``:
 2. keep: append them to the agent's data (episode files, and the Minari dataset rewritten whole);
 3. fit: retrain the ensemble on all data so far (a fresh one, or from the previous round's weights with
    ``warm_start``), validating on blocks held out of every episode and keeping the best validation's
-   model, or with ``validation_every = 0`` training on everything and keeping the final weights.
+   model, or with ``validation_every = 0`` training on everything and keeping the final weights; with
+   ``AgentConfig.value``, refit a terminal value on the same data (``agents.value``), which the next
+   round's plans add at their horizon.
 
 Every episode has its own environment and planner seeds and every round its own training seed, all
 drawn from ``AgentConfig.seed``; with ``out_dir`` each finished episode and each training's
@@ -36,6 +38,15 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from mbrl_gym.agents.value import (
+    ValueConfig,
+    ValueEnsemble,
+    fit_value,
+    load_value,
+    planner_config_for,
+    save_value,
+    value_bytes,
+)
 from mbrl_gym.common.config import JsonConfig
 from mbrl_gym.common.io import atomic_write_bytes
 from mbrl_gym.common.run_folder import RunFolder
@@ -56,9 +67,10 @@ from mbrl_gym.planning.noise import colored_noise
 
 STATE_FILE = "agent_state.json"
 AGENT_FILE = "agent.json"
+VALUE_FILE = "value.pt"
 MODEL_FILE = "model.pt"
 # Seed streams of one agent (derive_seed(seed, stream, index)): independent, and stable under resume.
-_ENV_STREAM, _PLANNER_STREAM, _TRAINING_STREAM, _RANDOM_STREAM = 1, 2, 3, 4
+_ENV_STREAM, _PLANNER_STREAM, _TRAINING_STREAM, _RANDOM_STREAM, _VALUE_STREAM = 1, 2, 3, 4, 5
 
 
 @dataclass(frozen=True)
@@ -97,6 +109,12 @@ class AgentConfig(JsonConfig):
             without improvement (the budget then follows the data: more data, later best). Its ``n_updates``
             is replaced by ``updates_per_round`` and its seed by one drawn per round.
         planner: the MPC; default Table 1's planner of the task.
+        value: a learned terminal value (lecture notes 3.4), or None (the default, the paper: none). Each round
+            after the model it is fitted on all the data by TD(lambda) with the task's reward at the model step
+            (``agents.value.fit_value``; ``n_updates`` per round, continuing from the previous round's value,
+            its seed drawn per round), and the planner adds its discounted value of every plan's last predicted
+            state to the plan's return, summing the rewards with the value's discount. Meant for a planner
+            shorter than Table 1's (``planner_preset(task, horizon_s=0.5)``): the value stands in for the rest.
         uncertainty_penalty_by_round: the planner's ``uncertainty_penalty`` in the MPC rounds 1, 2, ...
             (e.g. ``(-0.5, -0.5)``: optimistic exploration in the first two); later rounds use the
             planner's own.
@@ -116,6 +134,7 @@ class AgentConfig(JsonConfig):
     model: ModelConfig | None = None
     training: TrainingConfig | None = None
     planner: PlannerConfig | None = None
+    value: ValueConfig | None = None
     uncertainty_penalty_by_round: tuple[float, ...] = ()
     control_dt: float | None = None
     time_limit_s: float | None = None
@@ -149,11 +168,14 @@ class AgentConfig(JsonConfig):
             raise ValueError(f"AgentConfig.seed must be >= 0, got {self.seed}")
 
     def to_dict(self) -> dict[str, Any]:
-        """The fields as a dict; ``initial_noise_beta`` only where it is not 0 and the model's ``angle_dims``
-        only where it is not empty (they came later), so the folders of runs made before them still resume."""
+        """The fields as a dict; ``initial_noise_beta`` only where it is not 0, ``value`` where it is set and the
+        model's ``angle_dims`` only where it is not empty (they came later), so the folders of runs made before
+        them still resume."""
         fields = super().to_dict()
         if fields["initial_noise_beta"] == 0:
             del fields["initial_noise_beta"]
+        if fields["value"] is None:
+            del fields["value"]
         if fields["model"] is not None and not fields["model"]["angle_dims"]:
             del fields["model"]["angle_dims"]
         return fields
@@ -289,6 +311,7 @@ class MPCAgent:
         self.episodes: list[Episode] = []
         self.rounds: list[dict[str, Any]] = []  # one row per finished training
         self.model: DynamicsEnsemble | None = None
+        self.value: ValueEnsemble | None = None
         self.num_timesteps = 0
         self.policy: MPCPolicy | None = None
         self._random = UniformRandomPolicy(self.spec.action_low, self.spec.action_high, self.config.seed)
@@ -396,6 +419,8 @@ class MPCAgent:
         with zipfile.ZipFile(buffer, "w") as archive:
             archive.writestr(AGENT_FILE, self.config.to_json())
             archive.writestr(MODEL_FILE, model_bytes(self.model, self._model_meta()))
+            if self.value is not None:
+                archive.writestr(VALUE_FILE, value_bytes(self.value, {"task": self.spec.name}))
         atomic_write_bytes(path, buffer.getvalue())
         return path
 
@@ -426,13 +451,18 @@ class MPCAgent:
             with zipfile.ZipFile(path) as archive:
                 config = AgentConfig.from_dict(json.loads(archive.read(AGENT_FILE).decode()))
                 weights = archive.read(MODEL_FILE)
+                value = archive.read(VALUE_FILE) if config.value is not None else None
         except (zipfile.BadZipFile, KeyError, UnicodeDecodeError, json.JSONDecodeError) as error:
             raise ValueError(f"{path} is not a saved MPCAgent ({error}); save one with MPCAgent.save") from None
         agent = cls(config.task if env is None else env, config, **kwargs)
+        remedy = f"save the agent again ({path})"
         with tempfile.TemporaryDirectory() as scratch:
-            file = Path(scratch, MODEL_FILE)
-            file.write_bytes(weights)
-            agent._set_model(load_model(file, agent.device, remedy=f"save the agent again ({path})")[0])
+            Path(scratch, MODEL_FILE).write_bytes(weights)
+            model = load_model(Path(scratch, MODEL_FILE), agent.device, remedy=remedy)[0]
+            if value is not None:
+                Path(scratch, VALUE_FILE).write_bytes(value)
+                agent.value = load_value(Path(scratch, VALUE_FILE), remedy=remedy)
+            agent._set_model(model)
         return agent
 
     # -- the rounds -------------------------------------------------------------------------------------
@@ -538,7 +568,11 @@ class MPCAgent:
             seed=seed,
             task=self.spec.name,
         )
-        return MPCPolicy(dynamics, self.config.planner_for_round(mpc_round), self.control_dt, seed=seed, env=self.env)
+        planner = self.config.planner_for_round(mpc_round)
+        if self.value is None:
+            return MPCPolicy(dynamics, planner, self.control_dt, seed=seed, env=self.env)
+        planner = planner_config_for(self.value, planner, dynamics.dt)
+        return MPCPolicy(dynamics, planner, self.control_dt, self.value.terminal_value, seed=seed, env=self.env)
 
     def _fit(self, round_index: int, log_interval: int) -> FitResult:
         """Train on every episode so far (from the previous round's model where ``warm_start``)."""
@@ -570,14 +604,41 @@ class MPCAgent:
         }
         started = time.perf_counter()
         fit = trainer.fit(out, meta, progress=self.progress)
-        self._set_model(fit.model)
         row = self._round_row(round_index, fit, time.perf_counter() - started)
         row["newest_trajectory_mse"] = newest
+        if config.value is not None:
+            row.update(self._fit_value(round_index, data.subsample(self._action_substeps())))
+        self._set_model(fit.model)
         self.rounds.append(row)
         if self.folder is not None:
             self._write_state()
         self._log_round(row, dump=(len(self.rounds) % max(1, log_interval) == 0))
         return fit
+
+    def _fit_value(self, round_index: int, data: Trajectories) -> dict[str, float]:
+        """Refit the terminal value on ``data`` (every episode, at the model's step) from the previous round's,
+        save it with the round's model; the metrics for the round's row."""
+        assert self.config.value is not None and self.spec.reward is not None
+        value_config = self.config.value.replace(seed=derive_seed(self.config.seed, _VALUE_STREAM, round_index) % 2**31)
+        terminated = [bool(e.terminations[-1]) for e in self.episodes]
+        started = time.perf_counter()
+        fit = fit_value(
+            data, reward=self.spec.reward, config=value_config, warm_start=self.value, terminated=terminated
+        )
+        self.value = fit.value
+        if self.folder is not None:
+            meta = {"task": self.spec.name, "agent_round": round_index}
+            save_value(fit.value, self._value_path(round_index), meta=meta)
+        return {
+            "value_td_error_rms": fit.metrics["td_error_rms"],
+            "value_min": fit.metrics["value_min"],
+            "value_max": fit.metrics["value_max"],
+            "value_s": time.perf_counter() - started,
+        }
+
+    def _value_path(self, round_index: int) -> Path:
+        assert self.folder is not None
+        return self.folder.path("rounds", f"round_{round_index:03d}", VALUE_FILE)
 
     def _newest_episodes_mse(self, round_index: int) -> float | None:
         """The current model's trajectory MSE on the episodes acted in ``round_index`` (the ones it planned and
@@ -675,6 +736,11 @@ class MPCAgent:
             last = self.folder.path("rounds", f"round_{len(self.rounds) - 1:03d}", "model", MODEL_FILE)
             if not last.exists():
                 raise self.folder.missing(last)
+            if self.config.value is not None:
+                value = self._value_path(len(self.rounds) - 1)
+                if not value.exists():
+                    raise self.folder.missing(value)
+                self.value = load_value(value)
             self._set_model(load_model(last, self.device)[0])
 
     def _write_state(self) -> None:
@@ -791,6 +857,9 @@ class MPCAgent:
         if row.get("newest_trajectory_mse") is not None:
             log.record("model/newest_episodes_trajectory_mse", row["newest_trajectory_mse"])
         log.record("model/one_step_mse", row["model_one_step_mse"])
+        if "value_td_error_rms" in row:
+            log.record("value/td_error_rms", row["value_td_error_rms"])
+            log.record("value/max", row["value_max"])
         log.record("model/updates", row["model_updates"])
         log.record("data/transitions", row["transitions"])
         log.record("time/round", row["round"])

@@ -55,6 +55,7 @@ __all__ = [
     "load_value",
     "planner_config_for",
     "save_value",
+    "value_bytes",
 ]
 
 FORMAT = "mbrl_gym.value_ensemble/1"
@@ -521,7 +522,18 @@ def save_value(value: ValueEnsemble, path: str | Path, meta: dict[str, Any] | No
         meta: what a user of the value should know (task, dataset), merged over ``value.meta``.
     """
     path = Path(path)
-    payload = {
+    payload = _payload(value, meta)
+    atomic_write_bytes(path, _torch_bytes(payload))
+    atomic_write_json(path.with_suffix(".json"), {k: v for k, v in payload.items() if k != "state_dict"})
+
+
+def value_bytes(value: ValueEnsemble, meta: dict[str, Any] | None = None) -> bytes:
+    """The file ``save_value`` writes, as bytes (for an archive such as a saved agent's zip)."""
+    return _torch_bytes(_payload(value, meta))
+
+
+def _payload(value: ValueEnsemble, meta: dict[str, Any] | None) -> dict[str, Any]:
+    return {
         "format": FORMAT,
         "value_config": value.config.replace(pessimism=value.pessimism).to_dict(),
         "obs_dim": value.obs_dim,
@@ -529,10 +541,12 @@ def save_value(value: ValueEnsemble, path: str | Path, meta: dict[str, Any] | No
         "meta": {**value.meta, **(meta or {})},
         "state_dict": {k: v.detach().cpu() for k, v in value.state_dict().items()},
     }
+
+
+def _torch_bytes(payload: dict[str, Any]) -> bytes:
     buffer = io.BytesIO()
     torch.save(payload, buffer)
-    atomic_write_bytes(path, buffer.getvalue())
-    atomic_write_json(path.with_suffix(".json"), {k: v for k, v in payload.items() if k != "state_dict"})
+    return buffer.getvalue()
 
 
 def load_value(

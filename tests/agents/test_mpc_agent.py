@@ -10,11 +10,13 @@ import numpy as np
 import pytest
 import torch
 
-from mbrl_gym.agents import AgentConfig, MPCAgent
-from mbrl_gym.agents.mpc_agent import _RANDOM_STREAM, ColoredNoisePolicy
+from mbrl_gym.agents import AgentConfig, MPCAgent, ValueConfig, fit_value, load_value
+from mbrl_gym.agents.mpc_agent import _RANDOM_STREAM, _VALUE_STREAM, ColoredNoisePolicy
 from mbrl_gym.data import TransitionLogger, load_episodes
 from mbrl_gym.data.wrappers import derive_seed
+from mbrl_gym.envs.task_spec import get_task_spec
 from mbrl_gym.models import ModelConfig
+from mbrl_gym.models.data import Trajectories
 from mbrl_gym.planning import planner_preset
 
 TASK = "cartpole-swingup"
@@ -372,3 +374,67 @@ def test_initial_noise_beta_colours_the_random_episodes_actions(tmp_path):
     assert "initial_noise_beta" not in tiny().to_dict()  # folders made before it still resume
     with pytest.raises(ValueError, match="initial_noise_beta must be >= 0"):
         tiny(initial_noise_beta=-1.0)
+
+
+def valued(**overrides):
+    """``tiny`` with a small terminal value refitted every round and a planner shortened for it."""
+    value = ValueConfig(hidden_sizes=(16,), n_members=2, n_updates=30, target_period=10, batch_size=32)
+    return tiny(value=value, planner=planner_preset(TASK, n_particles=16, horizon_s=0.1), **overrides)
+
+
+def test_a_terminal_value_is_refitted_every_round_and_planned_with(tmp_path):
+    out = tmp_path / "run"
+    agent = MPCAgent(TASK, valued(), out_dir=out, verbose=0)
+    agent.learn(150)
+    assert len(agent.rounds) == 3
+    for row in agent.rounds:
+        assert (out / "rounds" / f"round_{row['round']:03d}" / "value.pt").exists()
+        assert np.isfinite(row["value_td_error_rms"]) and row["value_min"] <= row["value_max"]
+    # Round 0's value is fit_value's on the random episode, with the task's reward at the model step.
+    first = load_value(out / "rounds" / "round_000" / "value.pt")
+    data = Trajectories([agent.episodes[0].observations], [agent.episodes[0].actions], 0.01)
+    seed = derive_seed(3, _VALUE_STREAM, 0) % 2**31
+    direct = fit_value(data, reward=get_task_spec(TASK).reward, config=agent.config.value.replace(seed=seed)).value
+    same_weights(first, direct)
+    # The planner sums the rewards with V's discount and adds V at the horizon.
+    planner = agent.policy.planners[0]
+    assert planner.config.discount == agent.value.discount == 0.99
+    assert planner.terminal_value == agent.value.terminal_value
+    assert MPCAgent.load(out).value is not None
+    same_weights(MPCAgent.load(out).value, agent.value)
+
+
+def test_a_terminal_value_run_resumes_and_saves_like_an_uninterrupted_one(tmp_path):
+    def stop_after_the_first_mpc_episode(local_vars, global_vars):
+        agent = local_vars["self"]
+        return not (agent.rounds and local_vars["dones"][0])
+
+    out = tmp_path / "run"
+    MPCAgent(TASK, valued(), out_dir=out, verbose=0).learn(1000, callback=stop_after_the_first_mpc_episode)
+    resumed = MPCAgent(TASK, valued(), out_dir=out, verbose=0)
+    resumed.learn(150)
+    uninterrupted = MPCAgent(TASK, valued(), verbose=0)
+    uninterrupted.learn(150)
+    same_episodes(resumed.episodes, uninterrupted.episodes)
+    same_weights(resumed.value, uninterrupted.value)
+    loaded = MPCAgent.load(uninterrupted.save(tmp_path / "agent"))
+    same_weights(loaded.value, uninterrupted.value)
+    obs = uninterrupted.episodes[-1].observations[0]
+    np.testing.assert_array_equal(
+        loaded.predict(obs, episode_start=np.ones(1, bool))[0],
+        MPCAgent.load(tmp_path / "agent.zip").predict(obs, episode_start=np.ones(1, bool))[0],
+    )
+    # Without a value the record has no "value" key, so folders made before it still resume.
+    assert "value" not in tiny().to_dict() and valued().to_dict()["value"]["n_updates"] == 30
+
+
+def test_learn_command_terminal_value(tmp_path, capsys):
+    from mbrl_gym.cli import main
+
+    out = tmp_path / "run"
+    args = ["learn", "--task", TASK, "--timesteps", "100", "--time-limit-s", "0.5", "--updates-per-round", "20"]
+    args += ["--n-particles", "8", "--horizon-s", "0.1", "--terminal-value", "--value-updates", "20"]
+    assert main([*args, "--no-progress", "--threads", "1", "--out", str(out)]) == 0
+    record = json.loads((out / "config.json").read_text())["agent"]
+    assert record["value"]["n_updates"] == 20 and record["planner"]["horizon_s"] == 0.1
+    assert (out / "rounds" / "round_001" / "value.pt").exists()
