@@ -8,13 +8,15 @@ mean and range), and optional reference lines as NAME=SCORE:
         "final weights=runs/learn/last-cartpole-swingup-seed0" --reference "true model=845" --out curves.png
 
 Scores are dm_control's reward (normalised to 1000) of each episode the agent acted in (random or MPC), read
-from the run folder's ``episodes/``; episodes from an initial dataset are left out. Unfinished runs show the
+from the run folder's ``episodes/`` (or from a run's ``agent_state.json``, given instead of its folder);
+episodes from an initial dataset are left out. Unfinished runs show the
 episodes they have.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 from collections import defaultdict
 from pathlib import Path
 
@@ -25,10 +27,16 @@ from mbrl_gym.data.episode import Episode
 
 
 def episode_scores(run_dir: str | Path) -> list[float]:
-    """The task score of every episode the agent acted in, in order."""
+    """The task score of every episode the agent acted in, in order, from a run folder's episodes or from its
+    ``agent_state.json`` alone (the small record docs/results-data keeps of runs whose folders are gone)."""
+    if Path(run_dir).suffix == ".json":
+        rounds = json.loads(Path(run_dir).read_text())["rounds"]
+        return [float(score) for row in rounds for score in row["task_scores"]]
     folder = Path(run_dir) / "episodes"
     if not folder.is_dir():
-        raise FileNotFoundError(f"{run_dir} has no episodes/ folder: is it an `mbrl-gym learn` run folder?")
+        raise FileNotFoundError(
+            f"{run_dir} has no episodes/ folder: give an `mbrl-gym learn` run folder or its agent_state.json"
+        )
     episodes = [Episode.from_npz(path) for path in sorted(folder.glob("episode_*.npz"))]
     return [float(e.metadata["task_score"]) for e in episodes if "source" not in e.metadata]
 

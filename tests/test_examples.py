@@ -166,6 +166,8 @@ def test_compare_learning_runs(tmp_path):
     result = example.main([runs[0][1], runs[1][1], "--reference", "true=500", "--out", "curves.png"])
     assert result["scores"]["loop"] == [runs[0][0], runs[1][0]]
     assert (tmp_path / "curves.png").stat().st_size > 0
+    from_record = example.main(["loop=run0/agent_state.json", "--out", "record.png"])  # a run's small record alone
+    assert from_record["scores"]["loop"] == [runs[0][0]]
     with pytest.raises(FileNotFoundError, match="no episodes/ folder"):
         example.main(["x=nowhere"])
 
