@@ -115,6 +115,9 @@ class AgentConfig(JsonConfig):
             its seed drawn per round), and the planner adds its discounted value of every plan's last predicted
             state to the plan's return, summing the rewards with the value's discount. Meant for a planner
             shorter than Table 1's (``planner_preset(task, horizon_s=0.5)``): the value stands in for the rest.
+            Measured on cartpole-swingup from scratch (0.5 s + V, 3 seeds): half the replan time, but no faster
+            learning (780.5 at the 8th episode against 762.6 without; behind in episodes 4-7, where V, the
+            value of a policy that has not yet balanced the pole, misleads the short plan; docs/results.md).
         uncertainty_penalty_by_round: the planner's ``uncertainty_penalty`` in the MPC rounds 1, 2, ...
             (e.g. ``(-0.5, -0.5)``: optimistic exploration in the first two); later rounds use the
             planner's own.
