@@ -382,10 +382,21 @@ def valued(**overrides):
     return tiny(value=value, planner=planner_preset(TASK, n_particles=16, horizon_s=0.1), **overrides)
 
 
-def test_a_terminal_value_is_refitted_every_round_and_planned_with(tmp_path):
-    out = tmp_path / "run"
-    agent = MPCAgent(TASK, valued(), out_dir=out, verbose=0)
-    agent.learn(150)
+@pytest.fixture(scope="module")
+def valued_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("valued") / "run"
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # as one_thread does (a module fixture is set up before it): reruns compare with it
+    try:
+        agent = MPCAgent(TASK, valued(), out_dir=out, verbose=0)
+        agent.learn(150)
+    finally:
+        torch.set_num_threads(threads)
+    return agent, out
+
+
+def test_a_terminal_value_is_refitted_every_round_and_planned_with(valued_run):
+    agent, out = valued_run
     assert len(agent.rounds) == 3
     for row in agent.rounds:
         assert (out / "rounds" / f"round_{row['round']:03d}" / "value.pt").exists()
@@ -404,7 +415,7 @@ def test_a_terminal_value_is_refitted_every_round_and_planned_with(tmp_path):
     same_weights(MPCAgent.load(out).value, agent.value)
 
 
-def test_a_terminal_value_run_resumes_and_saves_like_an_uninterrupted_one(tmp_path):
+def test_a_terminal_value_run_resumes_and_saves_like_an_uninterrupted_one(valued_run, tmp_path):
     def stop_after_the_first_mpc_episode(local_vars, global_vars):
         agent = local_vars["self"]
         return not (agent.rounds and local_vars["dones"][0])
@@ -413,8 +424,7 @@ def test_a_terminal_value_run_resumes_and_saves_like_an_uninterrupted_one(tmp_pa
     MPCAgent(TASK, valued(), out_dir=out, verbose=0).learn(1000, callback=stop_after_the_first_mpc_episode)
     resumed = MPCAgent(TASK, valued(), out_dir=out, verbose=0)
     resumed.learn(150)
-    uninterrupted = MPCAgent(TASK, valued(), verbose=0)
-    uninterrupted.learn(150)
+    uninterrupted, _ = valued_run
     same_episodes(resumed.episodes, uninterrupted.episodes)
     same_weights(resumed.value, uninterrupted.value)
     loaded = MPCAgent.load(uninterrupted.save(tmp_path / "agent"))
