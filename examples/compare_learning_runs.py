@@ -9,8 +9,7 @@ mean and range), and optional reference lines as NAME=SCORE:
 
 Scores are dm_control's reward (normalised to 1000) of each episode the agent acted in (random or MPC), read
 from the run folder's ``episodes/`` (or from a run's ``agent_state.json``, given instead of its folder);
-episodes from an initial dataset are left out. Unfinished runs show the
-episodes they have.
+episodes from an initial dataset are left out. Unfinished runs show the episodes they have.
 """
 
 from __future__ import annotations
