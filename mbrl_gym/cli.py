@@ -296,10 +296,20 @@ def _cmd_learn(args: argparse.Namespace) -> int:
         config = config.replace(
             planner=planner_preset(args.task, **{k: v for k, v in overrides.items() if v is not None})
         )
+    if args.value_updates is not None and not args.terminal_value:
+        raise ValueError(
+            f"--value-updates {args.value_updates} sets V's updates; add --terminal-value to fit a V at all"
+        )
     if args.terminal_value:
         from mbrl_gym.agents import ValueConfig
 
-        config = config.replace(value=ValueConfig(n_updates=args.value_updates))
+        value_updates = 2000 if args.value_updates is None else args.value_updates
+        config = config.replace(value=ValueConfig(n_updates=value_updates))
+    if bool(args.optimism) != bool(args.optimism_rounds):
+        raise ValueError(
+            f"--optimism {args.optimism} and --optimism-rounds {args.optimism_rounds} go together: the first sets the "
+            "optimistic lambda, the second how many MPC rounds use it; give both or neither"
+        )
     if args.optimism_rounds:
         config = config.replace(uncertainty_penalty_by_round=(-abs(args.optimism),) * args.optimism_rounds)
     if args.keep == "last":
@@ -518,9 +528,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="refit a value V on the data every round and add it at the end of each plan (use a short --horizon-s)",
     )
-    p.add_argument(
-        "--value-updates", type=int, default=2000, help="V's updates per round, from the last round's V (default 2000)"
-    )
+    p.add_argument("--value-updates", type=int, help="V's updates per round, from the last round's V (default 2000)")
     p.add_argument("--control-dt", type=float, help="env control step in s (default: Table 1 replan interval)")
     p.add_argument("--step-s", type=float, help="control, replan and model step in s, all at once (default: Table 1's)")
     p.add_argument("--time-limit-s", type=float, help="episode length in s (default: dm_control's)")

@@ -307,3 +307,23 @@ def test_the_experiment_runner_refuses_bad_thread_counts(tmp_path):
     with pytest.raises(ValueError, match="threads_per_worker must be a positive integer"):
         run_experiment(get_experiment("det-vs-sto", quick=True), tmp_path / "x", threads_per_worker=0, log=None)
     assert not (tmp_path / "x").exists()
+
+
+# -- a flag that only means something beside another ------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "flags, named",
+    [
+        (["--value-updates", "50"], "add --terminal-value"),
+        (["--optimism", "1"], "--optimism 1.0 and --optimism-rounds 0 go together"),
+        (["--optimism-rounds", "2"], "--optimism 0.0 and --optimism-rounds 2 go together"),
+    ],
+)
+def test_learn_refuses_a_flag_without_its_partner(flags, named, tmp_path, capsys):
+    out = tmp_path / "run"
+    err = _refused(
+        capsys, ["learn", "--task", "cartpole-swingup", "--timesteps", "100", *flags, "--out", str(out), *FAST]
+    )
+    assert named in err
+    assert not out.exists()
