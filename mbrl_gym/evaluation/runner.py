@@ -40,7 +40,8 @@ class EvaluationConfig(JsonConfig):
         model: ``TRUE_MODEL`` (``"true"``: the simulator), or the path of a trained model (``model.pt`` or its
             run folder, as ``mbrl-gym train-model`` writes).
         episodes: number of episodes, seeds ``seed, seed + 1, ...``.
-        seed: first environment seed (the planner is seeded with it too).
+        seed: first environment seed; the planner of the episode from environment seed ``s`` is seeded with
+            ``s`` too, so ``seed=3, episodes=2`` plays the last two episodes of ``seed=0, episodes=5``.
         control_dt: the environment's control step; default the planner's replan interval
             (the paper's setting), else a learned model's data step, else dm_control's.
         time_limit_s: episode length; default dm_control's full length.
@@ -118,6 +119,9 @@ def evaluate(
         steps = _dmc(env).max_episode_steps or 0
         with _progress_bar(progress and bool(todo), steps * len(todo), f"{name} ({config.model})") as bar:
             for seed in todo:
+                # Each episode's planner starts from its own environment seed, not from where the last episode
+                # left the stream, so a resumed or split evaluation repeats an uninterrupted one.
+                policy.set_random_seed(seed)
                 done[seed] = run_episode(env, policy, seed, progress=bar)
                 if folder is not None:
                     folder.add(done[seed])

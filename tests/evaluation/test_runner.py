@@ -37,6 +37,24 @@ def test_evaluate_writes_results_and_resumes(tmp_path):
     assert evaluate(small(episodes=3, n_threads=1), PLANNER, out_dir=out, progress=False)["episodes"] == 3
 
 
+def played(out) -> dict[int, tuple]:
+    """Each finished episode's outcome by seed (its timing left out)."""
+    lines = [json.loads(x) for x in (out / "episodes.jsonl").read_text().splitlines()]
+    return {x["seed"]: (x["score"], x["task_score"], x["steps"], x["reward_discrepancy"]) for x in lines}
+
+
+def test_a_resumed_or_split_evaluation_plays_the_episodes_of_an_uninterrupted_one(tmp_path):
+    # 0.5 s episodes: long enough for the planner's noise to move the cart, so the seeds differ.
+    config = small(episodes=3, time_limit_s=0.5)
+    evaluate(config, PLANNER, out_dir=tmp_path / "whole", progress=False)
+    evaluate(config.replace(episodes=1), PLANNER, out_dir=tmp_path / "resumed", progress=False)
+    evaluate(config, PLANNER, out_dir=tmp_path / "resumed", progress=False)
+    evaluate(config.replace(seed=2, episodes=1), PLANNER, out_dir=tmp_path / "split", progress=False)
+    whole = played(tmp_path / "whole")
+    assert played(tmp_path / "resumed") == whole
+    assert played(tmp_path / "split") == {2: whole[2]}
+
+
 def test_corrupt_episode_log_is_a_clear_error(tmp_path):
     out = tmp_path / "run"
     evaluate(small(episodes=1), PLANNER, out_dir=out, progress=False)
