@@ -18,10 +18,12 @@ def trajectory_mse(
 
     Every member predicts from each window's first observation with the recorded actions (mean
     predictions, no sampled noise); errors are weighted by the inverse data variance and averaged
-    over steps, windows and dimensions. ``ensemble`` scores the members' mean prediction.
+    over steps, windows and dimensions. ``ensemble`` scores the members' mean prediction, and ``dims`` its
+    error per observation dimension (their mean is ``ensemble``): where a model goes wrong, say the contact
+    sensors rather than the velocity the reward reads.
     """
     per_member = torch.zeros(model.n_members, dtype=torch.float64)
-    ensemble = torch.zeros((), dtype=torch.float64)
+    dims = torch.zeros(model.obs_dim, dtype=torch.float64)
     count = 0
     for start in range(0, len(obs), chunk):
         o, a = obs[start : start + chunk], actions[start : start + chunk]
@@ -29,10 +31,11 @@ def trajectory_mse(
         target = o[:, 1:]
         error = (prediction - target) ** 2 / model.obs_var
         per_member += error.mean(dim=(2, 3)).sum(dim=1).double()
-        ensemble += ((prediction.mean(0) - target) ** 2 / model.obs_var).mean(dim=(1, 2)).sum().double()
+        dims += ((prediction.mean(0) - target) ** 2 / model.obs_var).mean(dim=1).sum(dim=0).double()
         count += len(o)
     per_member /= max(1, count)
-    return {"members": per_member.tolist(), "ensemble": float(ensemble / max(1, count))}
+    dims /= max(1, count)
+    return {"members": per_member.tolist(), "ensemble": float(dims.mean()), "dims": dims.tolist()}
 
 
 @torch.inference_mode()

@@ -77,8 +77,8 @@ class FitResult:
 def evaluate_model(
     model: DynamicsEnsemble, test: Trajectories, trajectory_horizon_s: float, max_windows: int = 2000, seed: int = 0
 ) -> dict[str, Any]:
-    """The test metrics: normalised 1-step MSE and 0.5 s trajectory MSE (per member and ensemble),
-    and the log-likelihood for stochastic models."""
+    """The test metrics: normalised 1-step MSE and 0.5 s trajectory MSE (per member and ensemble, the
+    latter also per observation dimension), and the log-likelihood for stochastic models."""
     model.eval()
     device = next(model.parameters()).device
     one_obs, one_act = test.windows(1, max_windows=max_windows * 5, seed=seed)
@@ -92,6 +92,7 @@ def evaluate_model(
         "one_step_mse_members": one["members"],
         "trajectory_mse": traj["ensemble"],
         "trajectory_mse_members": traj["members"],
+        "trajectory_mse_dims": traj["dims"],
         "trajectory_steps": steps,
     }
     if model.stochastic:

@@ -14,7 +14,7 @@ from mbrl_gym.models import (
 )
 from mbrl_gym.models import trainer as trainer_module
 from mbrl_gym.models.data import WindowSource
-from mbrl_gym.models.metrics import log_likelihood
+from mbrl_gym.models.metrics import log_likelihood, trajectory_mse
 from mbrl_gym.models.trainer import Trainer, WindowSampler
 
 from .linear_system import oscillator
@@ -45,6 +45,22 @@ def test_training_learns_the_linear_system_and_reports_metrics(data):
     assert min(h["trajectory_mse"] for h in result.history) < 0.2 * before
     assert result.best_update in {h["update"] for h in result.history}
     assert result.samples_per_s > 0
+
+
+def test_trajectory_mse_per_dimension_is_the_offset_of_the_one_dimension_that_differs(data):
+    train, _ = data
+    model = trainer_module.DynamicsEnsemble(MODEL, 2, 1)
+    model.fit_statistics(*train.transitions())
+    torch.manual_seed(0)
+    start, actions = torch.randn(16, 2), torch.rand(16, 5, 1) * 2 - 1
+    with torch.inference_mode():
+        predicted = model.rollout(start, actions).mean(0)
+    offset = torch.tensor([0.0, 0.3])  # dimension 1 is off by 0.3 at every step, dimension 0 exact
+    windows = torch.cat([start[:, None], predicted + offset], dim=1)
+    mse = trajectory_mse(model, windows, actions, chunk=5)  # chunks of 5, 5, 5, 1 windows
+    expected = 0.3**2 / float(model.obs_var[1])
+    assert mse["dims"] == pytest.approx([0.0, expected], abs=1e-9 + 1e-5 * expected)
+    assert mse["ensemble"] == pytest.approx(expected / 2, rel=1e-5)
 
 
 def test_stochastic_model_reports_log_likelihood(data):
