@@ -44,7 +44,8 @@ def played(out) -> dict[int, tuple]:
 
 
 def test_a_resumed_or_split_evaluation_plays_the_episodes_of_an_uninterrupted_one(tmp_path):
-    # 0.5 s episodes: long enough for the planner's noise to move the cart, so the seeds differ.
+    # 0.5 s episodes, so that the planner's random stream shows in the outcome: with one stream over all
+    # episodes (the code before this test) the resumed and split episodes differ from the whole run's.
     config = small(episodes=3, time_limit_s=0.5)
     evaluate(config, PLANNER, out_dir=tmp_path / "whole", progress=False)
     evaluate(config.replace(episodes=1), PLANNER, out_dir=tmp_path / "resumed", progress=False)
