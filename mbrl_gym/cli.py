@@ -270,6 +270,10 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
     return 1 if summary.failed else 0
 
 
+# `learn --terminal-value`: V's updates per round when --value-updates is not given.
+VALUE_UPDATES_PER_ROUND = 2000
+
+
 def _cmd_learn(args: argparse.Namespace) -> int:
     from mbrl_gym.agents import AgentConfig, MPCAgent
 
@@ -303,7 +307,7 @@ def _cmd_learn(args: argparse.Namespace) -> int:
     if args.terminal_value:
         from mbrl_gym.agents import ValueConfig
 
-        value_updates = 2000 if args.value_updates is None else args.value_updates
+        value_updates = VALUE_UPDATES_PER_ROUND if args.value_updates is None else args.value_updates
         config = config.replace(value=ValueConfig(n_updates=value_updates))
     if bool(args.optimism) != bool(args.optimism_rounds):
         raise ValueError(
@@ -528,7 +532,11 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="refit a value V on the data every round and add it at the end of each plan (use a short --horizon-s)",
     )
-    p.add_argument("--value-updates", type=int, help="V's updates per round, from the last round's V (default 2000)")
+    p.add_argument(
+        "--value-updates",
+        type=int,
+        help=f"V's updates per round, from the last round's V (default {VALUE_UPDATES_PER_ROUND})",
+    )
     p.add_argument("--control-dt", type=float, help="env control step in s (default: Table 1 replan interval)")
     p.add_argument("--step-s", type=float, help="control, replan and model step in s, all at once (default: Table 1's)")
     p.add_argument("--time-limit-s", type=float, help="episode length in s (default: dm_control's)")
