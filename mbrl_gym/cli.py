@@ -289,17 +289,20 @@ def _cmd_learn(args: argparse.Namespace) -> int:
     config = AgentConfig(task=args.task, seed=args.seed, **{k: v for k, v in fields.items() if v is not None})
     if args.warm_start:
         config = config.replace(warm_start=True)
-    if args.uncertainty_penalty is not None or args.n_particles is not None or args.horizon_s is not None:
-        from mbrl_gym.planning.config import planner_preset
-
-        overrides = {
+    planner_overrides = {
+        k: v
+        for k, v in {
             "uncertainty_penalty": args.uncertainty_penalty,
             "n_particles": args.n_particles,
+            "n_iterations": args.n_iterations,
             "horizon_s": args.horizon_s,
-        }
-        config = config.replace(
-            planner=planner_preset(args.task, **{k: v for k, v in overrides.items() if v is not None})
-        )
+        }.items()
+        if v is not None
+    }
+    if planner_overrides:
+        from mbrl_gym.planning.config import planner_preset
+
+        config = config.replace(planner=planner_preset(args.task, **planner_overrides))
     if args.value_updates is not None and not args.terminal_value:
         raise ValueError(
             f"--value-updates {args.value_updates} sets V's updates; add --terminal-value to fit a V at all"
@@ -526,6 +529,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--optimism", type=float, default=0.0, help="lambda magnitude of the optimistic first rounds")
     p.add_argument("--optimism-rounds", type=int, default=0, help="MPC rounds planned with -|--optimism|")
     p.add_argument("--n-particles", type=int, help="override the preset's particles")
+    p.add_argument("--n-iterations", type=int, help="override the preset's CEM iterations")
     p.add_argument("--horizon-s", type=float, help="planning horizon in s (default: Table 1's)")
     p.add_argument(
         "--terminal-value",
