@@ -289,6 +289,8 @@ def _cmd_learn(args: argparse.Namespace) -> int:
     config = AgentConfig(task=args.task, seed=args.seed, **{k: v for k, v in fields.items() if v is not None})
     if args.warm_start:
         config = config.replace(warm_start=True)
+    if args.clip_limits:
+        config = config.replace(clip_position_limits=True)
     planner_overrides = {
         k: v
         for k, v in {
@@ -530,6 +532,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--optimism-rounds", type=int, default=0, help="MPC rounds planned with -|--optimism|")
     p.add_argument("--n-particles", type=int, help="override the preset's particles")
     p.add_argument("--n-iterations", type=int, help="override the preset's CEM iterations")
+    p.add_argument(
+        "--clip-limits",
+        action="store_true",
+        help="the model clips predicted limited-joint positions to their range (cartpole's cart, reacher's wrist)",
+    )
     p.add_argument("--horizon-s", type=float, help="planning horizon in s (default: Table 1's)")
     p.add_argument(
         "--terminal-value",

@@ -54,6 +54,7 @@ from mbrl_gym.common.timesteps import multiple_of
 from mbrl_gym.common.versions import library_versions, machine_record
 from mbrl_gym.data.episode import Episode
 from mbrl_gym.data.wrappers import derive_seed
+from mbrl_gym.envs.limits import LIMITED_POSITIONS
 from mbrl_gym.envs.task_spec import TaskSpec, get_task_spec, parse_task_name
 from mbrl_gym.models.checkpoint import load_model, model_bytes
 from mbrl_gym.models.config import ModelConfig, TrainingConfig, model_preset
@@ -103,6 +104,10 @@ class AgentConfig(JsonConfig):
             ``newest_trajectory_mse``: the previous model's error on the episodes it just planned, data it
             never trained on.
         model: the ensemble; default Table 1's deterministic model of the task.
+        clip_position_limits: the model clips its predictions of the task's limited-joint positions to their
+            ranges (``TaskSpec.position_limits``, ``ModelConfig.position_limits``: cartpole's cart, reacher's
+            wrist), so the planner cannot plan through a limit the network has not learnt. Off by default (the
+            paper's models); an error for a task with no such joint observed.
         training: each round's optimisation; default Table 1's with the multi-step horizon capped at 5
             (the loop retrains every round: H = 5 costs a quarter of cartpole's H = 20, and the paper's
             ablation finds H of 3-5 best), validated every 500 updates and stopped after 2 validations
@@ -135,6 +140,7 @@ class AgentConfig(JsonConfig):
     validation_block_s: float = 1.0
     validation_every: int = 5
     model: ModelConfig | None = None
+    clip_position_limits: bool = False
     training: TrainingConfig | None = None
     planner: PlannerConfig | None = None
     value: ValueConfig | None = None
@@ -145,6 +151,11 @@ class AgentConfig(JsonConfig):
 
     def _validate(self) -> None:
         parse_task_name(self.task)  # names an unknown task with the known ones
+        if self.clip_position_limits and not get_task_spec(self.task).position_limits:
+            raise ValueError(
+                f"AgentConfig.clip_position_limits: {self.task} observes no limited joint's position to clip "
+                f"(tasks that do: {', '.join(sorted(LIMITED_POSITIONS))}); leave it False"
+            )
         for name in ("episodes_per_round", "updates_per_round"):
             if getattr(self, name) < 1:
                 raise ValueError(f"AgentConfig.{name} must be >= 1, got {getattr(self, name)}")
@@ -171,16 +182,18 @@ class AgentConfig(JsonConfig):
             raise ValueError(f"AgentConfig.seed must be >= 0, got {self.seed}")
 
     def to_dict(self) -> dict[str, Any]:
-        """The fields as a dict; ``initial_noise_beta`` only where it is not 0, ``value`` where it is set and the
-        model's ``angle_dims`` only where it is not empty (they came later), so the folders of runs made before
-        them still resume."""
+        """The fields as a dict; ``initial_noise_beta`` only where it is not 0, ``value`` where it is set,
+        ``clip_position_limits`` where it is True and the model's ``angle_dims`` and ``position_limits`` only
+        where they are not empty (they came later), so the folders of runs made before them still resume."""
         fields = super().to_dict()
         if fields["initial_noise_beta"] == 0:
             del fields["initial_noise_beta"]
         if fields["value"] is None:
             del fields["value"]
-        if fields["model"] is not None and not fields["model"]["angle_dims"]:
-            del fields["model"]["angle_dims"]
+        if not fields["clip_position_limits"]:
+            del fields["clip_position_limits"]
+        if fields["model"] is not None:
+            fields["model"] = self.model.to_dict() if self.model is not None else None
         return fields
 
     def resolved(self, control_dt: float | None = None) -> AgentConfig:
@@ -197,6 +210,8 @@ class AgentConfig(JsonConfig):
             )
             if self.validation_every == 0:
                 training = training.replace(patience=None, keep="last")
+        if self.model is None and self.clip_position_limits:
+            model = model.replace(position_limits=get_task_spec(self.task).position_limits)
         return self.replace(
             model=model if self.model is None else self.model,
             training=(training if self.training is None else self.training).replace(n_updates=self.updates_per_round),

@@ -14,6 +14,7 @@ from dm_control.rl import control
 from mbrl_gym._gl import allow_headless
 from mbrl_gym.common.timesteps import multiple_of
 from mbrl_gym.envs.angles import angle_dims
+from mbrl_gym.envs.limits import position_limits
 from mbrl_gym.envs.layout import ObservationLayout
 from mbrl_gym.envs.rewards import RewardContext, TaskReward, reward_factory
 
@@ -95,6 +96,8 @@ class TaskSpec:
         reward: the batched reward on (next observation, action), or None where the task has none.
         angle_dims: indices of the flat observation's raw angles of unlimited hinges (``envs.angles``), which
             learned models read as ``(cos, sin)``; ``()`` for most tasks.
+        position_limits: ``(index, low, high)`` per flat-observation entry that is a limited joint's position,
+            with the joint's range (``envs.limits``); ``ModelConfig.position_limits`` can clip predictions to it.
     """
 
     domain: str
@@ -107,6 +110,7 @@ class TaskSpec:
     time_limit_s: float
     reward: TaskReward | None = field(repr=False)
     angle_dims: tuple[int, ...] = ()
+    position_limits: tuple[tuple[int, float, float], ...] = ()
 
     @property
     def name(self) -> str:
@@ -162,6 +166,7 @@ def build_task_spec(domain: str, task: str, env: control.Environment, time_limit
         time_limit_s=time_limit_s,
         reward=reward,
         angle_dims=angle_dims(domain, layout),
+        position_limits=position_limits(domain, layout, env.physics),
     )
 
 

@@ -29,6 +29,11 @@ class ModelConfig(JsonConfig):
             network reads each as its cosine (in the angle's place) and sine (appended after the
             observation), so every turn of the joint is the same input, while the model still predicts the
             raw angle's change. ``model_preset`` fills it from the task (``TaskSpec.angle_dims``).
+        position_limits: ``(index, low, high)`` per observation entry that cannot leave ``[low, high]`` (a
+            limited joint's position, in its unit): every predicted step is clipped to it, so a planner cannot
+            plan through the joint's limit where the network extrapolates past it. Empty by default (the
+            paper's models); ``TaskSpec.position_limits`` has a task's joints (``mbrl-gym learn
+            --clip-limits``).
     """
 
     kind: ModelKind = "deterministic"
@@ -39,6 +44,7 @@ class ModelConfig(JsonConfig):
     sigma_min: float = 1e-3
     sigma_max: float = 1.0
     angle_dims: tuple[int, ...] = ()
+    position_limits: tuple[tuple[int, float, float], ...] = ()
 
     def _validate(self) -> None:
         # kind is a Literal: the base class has checked it against ModelKind's values.
@@ -59,13 +65,25 @@ class ModelConfig(JsonConfig):
             )
         if any(i < 0 for i in self.angle_dims) or len(set(self.angle_dims)) != len(self.angle_dims):
             raise ValueError(f"ModelConfig.angle_dims must be distinct indices >= 0, got {self.angle_dims}")
+        indices = [index for index, _, _ in self.position_limits]
+        if any(i < 0 for i in indices) or len(set(indices)) != len(indices):
+            raise ValueError(f"ModelConfig.position_limits must name distinct indices >= 0, got {self.position_limits}")
+        for index, low, high in self.position_limits:
+            if not low < high:
+                raise ValueError(f"ModelConfig.position_limits: entry {index} needs low < high, got [{low}, {high}]")
+        if set(indices) & set(self.angle_dims):
+            raise ValueError(
+                f"ModelConfig: entries {sorted(set(indices) & set(self.angle_dims))} are in both angle_dims "
+                "(unlimited hinges) and position_limits (limited joints); a joint is one or the other"
+            )
 
     def to_dict(self) -> dict[str, Any]:
-        """The fields as a dict; ``angle_dims`` only where it is not empty (it came later), so the records of
-        configs from before it existed (agent and model folders) still match."""
+        """The fields as a dict; ``angle_dims`` and ``position_limits`` only where they are not empty (they came
+        later), so the records of configs from before them (agent and model folders) still match."""
         fields = super().to_dict()
-        if not fields["angle_dims"]:
-            del fields["angle_dims"]
+        for name in ("angle_dims", "position_limits"):
+            if not fields[name]:
+                del fields[name]
         return fields
 
 

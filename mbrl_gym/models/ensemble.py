@@ -117,6 +117,12 @@ class DynamicsEnsemble(nn.Module):
             )
         self.n_features = obs_dim + len(self.angle_dims)
         self.register_buffer("angle_index", torch.tensor(self.angle_dims, dtype=torch.long), persistent=False)
+        self.position_limits = [(int(i), float(low), float(high)) for i, low, high in config.position_limits]
+        if self.position_limits and max(i for i, _, _ in self.position_limits) >= obs_dim:
+            raise ValueError(
+                f"ModelConfig.position_limits {config.position_limits} indexes past the observation's {obs_dim} "
+                "entries"
+            )
         self.obs_norm = Standardizer(self.n_features)  # over features(obs)
         self.action_norm = Standardizer(action_dim)
         self.target_norm = Standardizer(obs_dim)
@@ -215,7 +221,17 @@ class DynamicsEnsemble(nn.Module):
         if sample and std is not None:
             noise = torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
             mean = mean + std * noise
-        return obs + self.dt * self.target_norm.denormalize(mean)
+        return self.clip_limits(obs + self.dt * self.target_norm.denormalize(mean))
+
+    def clip_limits(self, obs: torch.Tensor, dim: int = -1) -> torch.Tensor:
+        """``obs`` (entries along ``dim``) with each ``position_limits`` entry clipped to its range; ``obs`` itself
+        where there are none. Out of place, so gradients flow to the entries inside their range."""
+        if not self.position_limits:
+            return obs
+        entries = list(obs.unbind(dim))
+        for index, low, high in self.position_limits:
+            entries[index] = entries[index].clamp(low, high)
+        return torch.stack(entries, dim)
 
     def rollout(
         self,
@@ -330,6 +346,8 @@ class DynamicsEnsemble(nn.Module):
                 x_t = torch.add(delta, state, out=out[t]).add_(head_b)
             else:
                 x_t = torch.bmm(head_w, h.transpose(1, 2), out=out[t]).add_(state).add_(head_b)
+            for index, low, high in self.position_limits:
+                x_t[:, index].clamp_(low, high)
             state = x_t
             inputs[:, :n_features] = self.features(x_t, dim=1)
         # [T, E * s, O, B / s] -> [E, B, T, O]
