@@ -54,7 +54,6 @@ from mbrl_gym.common.timesteps import multiple_of
 from mbrl_gym.common.versions import library_versions, machine_record
 from mbrl_gym.data.episode import Episode
 from mbrl_gym.data.wrappers import derive_seed
-from mbrl_gym.envs.limits import LIMITED_POSITIONS
 from mbrl_gym.envs.task_spec import TaskSpec, get_task_spec, parse_task_name
 from mbrl_gym.models.checkpoint import load_model, model_bytes
 from mbrl_gym.models.config import ModelConfig, TrainingConfig, model_preset
@@ -154,7 +153,7 @@ class AgentConfig(JsonConfig):
         if self.clip_position_limits and not get_task_spec(self.task).position_limits:
             raise ValueError(
                 f"AgentConfig.clip_position_limits: {self.task} observes no limited joint's position to clip "
-                f"(tasks that do: {', '.join(sorted(LIMITED_POSITIONS))}); leave it False"
+                "(cartpole's cart and reacher's wrist are such joints); leave it False"
             )
         for name in ("episodes_per_round", "updates_per_round"):
             if getattr(self, name) < 1:

@@ -1,43 +1,67 @@
 """Observation entries that are the positions of limited joints, and those joints' ranges.
 
-A few suite tasks observe a limited joint by its raw position: cartpole's cart (``position[0]``, the slider,
-limited to +-1.8 m) and reacher's wrist (``position[1]``, +-160 degrees). The joint cannot pass its limit, but a
-network fitted on little data near the limit predicts it passing (a model of cartpole trained on five episodes
-put the cart 0.4-0.6 m beyond the wall 0.25 s ahead), and a planner then plans through the wall.
-``TaskSpec.position_limits`` lists ``(observation index, low, high)`` for each, the range read from the MuJoCo
-model; ``ModelConfig.position_limits`` clips a learned model's predictions of those entries to their range.
-MuJoCo's limits are soft (cartpole's cart is observed up to ~0.2 m past its range), so the clip is a bound on
-where the joint can go, not an exact model of the contact. tests/envs/test_limits.py checks each entry against
-the simulator (moving the joint moves exactly that observation element, by the same amount).
+Many suite tasks observe limited joints by their raw position: cartpole's cart (``position[0]``, the slider,
++-1.8 m), reacher's wrist (``position[1]``, +-160 degrees), finger's two joints, the walkers' and quadrupeds'
+joint angles. The joint cannot pass its limit, but a network fitted on little data near the limit predicts it
+passing (a model of cartpole trained on five episodes put the cart 0.4-0.6 m past its wall 0.25 s ahead), and
+a planner then plans through the wall. ``TaskSpec.position_limits`` lists ``(observation index, low, high)``
+for each; ``ModelConfig.position_limits`` clips a learned model's predictions of those entries to the range.
+
+They are found from the simulator, not listed by hand: an entry is a joint's position when moving that joint
+(and nothing else) to two places inside its range moves the entry by exactly as much both times, and no other
+joint moves it. MuJoCo's limits are soft (cartpole's cart is observed up to ~0.2 m past its range), so the clip
+is a bound on where the joint can go, not a model of the contact.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
+import mujoco
+import numpy as np
+
 from mbrl_gym.envs.layout import ObservationLayout
 
-# domain -> {observation entry: {element: limited joint's name}}, the same for each of the domain's tasks.
-LIMITED_POSITIONS: dict[str, dict[str, dict[int, str]]] = {
-    "cartpole": {"position": {0: "slider"}},
-    "reacher": {"position": {1: "wrist"}},
-}
+_ONE_DOF = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
 
 
-def position_limits(domain: str, layout: ObservationLayout, physics: Any) -> tuple[tuple[int, float, float], ...]:
-    """``(index, low, high)`` per observed limited-joint position of ``domain`` (``LIMITED_POSITIONS``), the index
-    in the flat observation of ``layout`` and the range from ``physics``'s model (metres or radians)."""
-    limits: list[tuple[int, float, float]] = []
-    for key, elements in LIMITED_POSITIONS.get(domain, {}).items():
-        entry = layout[key]
-        for element, joint in elements.items():
-            if element >= entry.stop - entry.start:
-                raise ValueError(
-                    f"{domain}: limited-position element {element} of observation entry {key!r} is out of range "
-                    f"(the entry has {entry.stop - entry.start} elements)"
-                )
-            if not physics.named.model.jnt_limited[joint]:
-                raise ValueError(f"{domain}: joint {joint!r} is declared limited but its MJCF sets no range")
-            low, high = (float(v) for v in physics.named.model.jnt_range[joint])
-            limits.append((entry.start + element, low, high))
-    return tuple(sorted(limits))
+def position_limits(env: Any, layout: ObservationLayout) -> tuple[tuple[int, float, float], ...]:
+    """``(index, low, high)`` per entry of the flat observation of ``layout`` that is the position of one limited
+    hinge or slide joint of the dm_control environment ``env`` (its range in radians or metres), ascending.
+
+    Reads ``env``'s current state and restores it."""
+    physics, model = env.physics, env.physics.model
+
+    def observe() -> np.ndarray:
+        physics.forward()
+        return layout.flatten(env.task.get_observation(physics))
+
+    saved = physics.get_state().copy()
+    try:
+        before = observe()
+        tracked: dict[int, list[int]] = {}  # observation index -> the joints it follows
+        for joint in range(model.njnt):
+            if int(model.jnt_type[joint]) not in _ONE_DOF or not model.jnt_limited[joint]:
+                continue
+            address = model.jnt_qposadr[joint]
+            low, high = model.jnt_range[joint]
+            start = float(physics.data.qpos[address])
+            follows = None
+            for fraction in (0.4, 0.6):
+                physics.data.qpos[address] = low + fraction * (high - low)
+                moved = observe() - before
+                delta = physics.data.qpos[address] - start
+                physics.data.qpos[address] = start
+                hits = set(np.flatnonzero(np.abs(moved - delta) < 1e-6 * max(1.0, abs(delta))).tolist())
+                follows = hits if follows is None else follows & hits
+            if abs(high - low) > 0:
+                for index in follows or ():
+                    tracked.setdefault(index, []).append(joint)
+        return tuple(
+            (index, float(model.jnt_range[joints[0]][0]), float(model.jnt_range[joints[0]][1]))
+            for index, joints in sorted(tracked.items())
+            if len(joints) == 1
+        )
+    finally:
+        physics.set_state(saved)
+        physics.forward()

@@ -14,8 +14,8 @@ from dm_control.rl import control
 from mbrl_gym._gl import allow_headless
 from mbrl_gym.common.timesteps import multiple_of
 from mbrl_gym.envs.angles import angle_dims
-from mbrl_gym.envs.limits import position_limits
 from mbrl_gym.envs.layout import ObservationLayout
+from mbrl_gym.envs.limits import position_limits
 from mbrl_gym.envs.rewards import RewardContext, TaskReward, reward_factory
 
 NAMESPACE = "mbrl_gym"
@@ -166,7 +166,7 @@ def build_task_spec(domain: str, task: str, env: control.Environment, time_limit
         time_limit_s=time_limit_s,
         reward=reward,
         angle_dims=angle_dims(domain, layout),
-        position_limits=position_limits(domain, layout, env.physics),
+        position_limits=position_limits(env, layout),
     )
 
 

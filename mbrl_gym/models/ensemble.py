@@ -120,8 +120,7 @@ class DynamicsEnsemble(nn.Module):
         self.position_limits = [(int(i), float(low), float(high)) for i, low, high in config.position_limits]
         if self.position_limits and max(i for i, _, _ in self.position_limits) >= obs_dim:
             raise ValueError(
-                f"ModelConfig.position_limits {config.position_limits} indexes past the observation's {obs_dim} "
-                "entries"
+                f"ModelConfig.position_limits {config.position_limits} indexes past the observation's {obs_dim} entries"
             )
         self.obs_norm = Standardizer(self.n_features)  # over features(obs)
         self.action_norm = Standardizer(action_dim)

@@ -15,7 +15,7 @@ from mbrl_gym.agents.mpc_agent import _RANDOM_STREAM, _VALUE_STREAM, ColoredNois
 from mbrl_gym.data import TransitionLogger, load_episodes
 from mbrl_gym.data.wrappers import derive_seed
 from mbrl_gym.envs.task_spec import get_task_spec
-from mbrl_gym.models import ModelConfig
+from mbrl_gym.models import ModelConfig, load_model
 from mbrl_gym.models.data import Trajectories
 from mbrl_gym.planning import planner_preset
 
@@ -444,9 +444,21 @@ def test_learn_command_terminal_value(tmp_path, capsys):
     out = tmp_path / "run"
     args = ["learn", "--task", TASK, "--timesteps", "100", "--time-limit-s", "0.5", "--updates-per-round", "20"]
     args += ["--n-particles", "8", "--n-iterations", "2", "--horizon-s", "0.1", "--terminal-value"]
-    args += ["--value-updates", "20"]
+    args += ["--value-updates", "20", "--clip-limits"]
     assert main([*args, "--no-progress", "--threads", "1", "--out", str(out)]) == 0
     record = json.loads((out / "config.json").read_text())["agent"]
     assert record["value"]["n_updates"] == 20 and record["planner"]["horizon_s"] == 0.1
     assert record["planner"]["n_iterations"] == 2 and record["planner"]["n_particles"] == 8
+    assert record["clip_position_limits"] and record["model"]["position_limits"] == [[0, -1.8, 1.8]]
+    model, _ = load_model(out / "rounds" / "round_001" / "model")
+    assert model.config.position_limits == ((0, -1.8, 1.8),)
     assert (out / "rounds" / "round_001" / "value.pt").exists()
+
+
+def test_clip_position_limits_fills_the_model_from_the_task_and_needs_a_limited_joint():
+    assert tiny().resolved().model.position_limits == ()
+    assert "clip_position_limits" not in tiny().to_dict()  # older agent folders still resume
+    config = AgentConfig(task=TASK, clip_position_limits=True).resolved()
+    assert config.model.position_limits == get_task_spec(TASK).position_limits == ((0, -1.8, 1.8),)
+    with pytest.raises(ValueError, match="walker-walk observes no limited joint's position to clip"):
+        AgentConfig(task="walker-walk", clip_position_limits=True)

@@ -1,9 +1,10 @@
+import json
 import math
 
 import pytest
 import torch
 
-from mbrl_gym.models import DynamicsEnsemble, EnsembleLinear, ModelConfig
+from mbrl_gym.models import DynamicsEnsemble, EnsembleLinear, ModelConfig, load_model, save_model
 from mbrl_gym.models.ensemble import balanced_chunks, bounded_std
 from mbrl_gym.models.losses import gaussian_nll, multi_step_loss
 
@@ -276,3 +277,58 @@ def test_angle_dims_config_validation_and_record():
         ModelConfig(angle_dims=(-1,))
     with pytest.raises(ValueError, match=r"indexes past the observation's 4 entries"):
         DynamicsEnsemble(ModelConfig(angle_dims=(4,)), 4, 1)
+
+
+def limited_model(limits=((0, -0.5, 0.5), (2, 0.0, 1.0)), angle_dims=()):
+    """A 4-entry model whose rate head is scaled up, so unclipped predictions leave ``limits`` within a few steps."""
+    torch.manual_seed(0)
+    config = ModelConfig(hidden_sizes=(16, 16), position_limits=limits, angle_dims=angle_dims, dt=0.05)
+    model = DynamicsEnsemble(config, 4, 2)
+    with torch.no_grad():
+        model.head.weight.mul_(20)
+        model.head.bias.add_(5)
+    return model
+
+
+@pytest.mark.parametrize("threads, n_seq", [(2, 64), (1, 7)])
+def test_predictions_of_limited_positions_stay_in_their_range_and_the_rest_is_unchanged(threads, n_seq):
+    model = limited_model()
+    obs0, actions = torch.rand(n_seq, 4) * 0.4, torch.randn(n_seq, 8, 2)
+    free = DynamicsEnsemble(model.config.replace(position_limits=()), 4, 2)
+    free.load_state_dict(model.state_dict())
+    with torch.inference_mode():
+        clipped, unclipped = model.rollout(obs0, actions), free.rollout(obs0, actions)
+    # Without the clip both entries leave their range (the test can fail); with it neither does.
+    assert unclipped[..., 0].abs().max() > 0.6 and (unclipped[..., 2] > 1.1).any()
+    assert clipped[..., 0].abs().max() <= 0.5 and clipped[..., 2].min() >= 0 and clipped[..., 2].max() <= 1
+    # The first step is the unclipped one, clipped: the other entries are the same numbers.
+    first = unclipped[:, :, 0].clone()
+    first[..., 0].clamp_(-0.5, 0.5)
+    first[..., 2].clamp_(0.0, 1.0)
+    torch.testing.assert_close(clipped[:, :, 0], first)
+    assert_fused_rollout_equals_stepping(model, obs0, actions, threads)
+
+
+def test_position_limits_are_checked_against_the_model():
+    with pytest.raises(ValueError, match="needs low < high"):
+        ModelConfig(position_limits=((0, 1.0, 1.0),))
+    with pytest.raises(ValueError, match="distinct indices"):
+        ModelConfig(position_limits=((0, -1.0, 1.0), (0, -2.0, 2.0)))
+    with pytest.raises(ValueError, match=r"entries \[1\] are in both angle_dims"):
+        ModelConfig(position_limits=((1, -1.0, 1.0),), angle_dims=(1,))
+    with pytest.raises(ValueError, match="indexes past the observation's 4 entries"):
+        DynamicsEnsemble(ModelConfig(position_limits=((4, -1.0, 1.0),)), 4, 2)
+    # Recorded only where set (older records still match) and read back from JSON's lists.
+    assert "position_limits" not in ModelConfig().to_dict()
+    config = ModelConfig(position_limits=((0, -1.8, 1.8),))
+    assert ModelConfig.from_dict(json.loads(config.to_json())) == config
+
+
+def test_a_saved_model_keeps_its_position_limits(tmp_path):
+    model = limited_model()
+    save_model(model, tmp_path / "model.pt", {"task": "test"})
+    loaded, _ = load_model(tmp_path)
+    assert loaded.config.position_limits == ((0, -0.5, 0.5), (2, 0.0, 1.0))
+    obs0, actions = torch.rand(16, 4) * 0.4, torch.randn(16, 8, 2)
+    with torch.inference_mode():
+        torch.testing.assert_close(loaded.rollout(obs0, actions), model.rollout(obs0, actions))
