@@ -223,6 +223,7 @@ def _cmd_train_model(args: argparse.Namespace) -> int:
         model_overrides=model_overrides,
         training_overrides=training_overrides,
         progress=not args.no_progress,
+        clip_position_limits=args.clip_limits,
     )
     best = result.best
     print(
@@ -468,6 +469,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="update arithmetic (default fp32); bf16 pays only on a GPU or a CPU with AMX/AVX512-BF16",
     )
     p.add_argument("--fused-update", action="store_true", help="Adam as one fused kernel per update")
+    p.add_argument(
+        "--clip-limits",
+        action="store_true",
+        help="the model clips predicted limited-joint positions to their range (cartpole's cart, reacher's wrist)",
+    )
     p.add_argument("--threads", type=int, help=THREADS_HELP)
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_train_model)

@@ -55,6 +55,11 @@ def test_a_task_without_a_preset_runs_collect_train_evaluate_with_no_step_flags(
     assert main([*train, "--out", str(tmp_path / "model"), *fast]) == 0
     meta = json.loads((tmp_path / "model" / "model.json").read_text())  # the checkpoint's readable metadata
     assert meta["model_config"]["dt"] == pytest.approx(0.02) and meta["meta"]["action_substeps"] == 1
+    assert "position_limits" not in meta["model_config"]
+    # The pendulum is observed by (cos, sin): no limited joint to clip, said before anything is trained.
+    assert main([*train, "--clip-limits", "--out", str(tmp_path / "clipped"), *fast]) == 2
+    assert "pendulum-swingup observes no limited joint's position to clip" in capsys.readouterr().err
+    assert not (tmp_path / "clipped" / "model.pt").exists()
     evaluate = ["evaluate", "--task", "pendulum-swingup", "--model", str(tmp_path / "model"), "--episodes", "1"]
     evaluate += ["--time-limit-s", "0.1", "--n-particles", "10"]
     assert main([*evaluate, "--out", str(tmp_path / "ev"), *fast]) == 0

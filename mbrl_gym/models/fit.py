@@ -20,6 +20,7 @@ def train_from_dataset(
     model_overrides: dict[str, Any] | None = None,
     training_overrides: dict[str, Any] | None = None,
     progress: bool = True,
+    clip_position_limits: bool = False,
 ) -> FitResult:
     """Fit the task's Table 1 model of ``kind`` (with overrides) on a dataset's training episodes,
     validating on its held-out ones (the split stored with the dataset). For a task without a Table 1
@@ -32,6 +33,8 @@ def train_from_dataset(
             state go.
         snapshots: train on these snapshots' episodes only (the paper's dataset-quality study).
         model_overrides, training_overrides: fields of ``ModelConfig`` / ``TrainingConfig``.
+        clip_position_limits: the model clips its predictions of the task's limited-joint positions to their
+            ranges (``TaskSpec.position_limits`` into ``ModelConfig.position_limits``).
     """
     from mbrl_gym.data.loader import load_episodes
 
@@ -45,6 +48,10 @@ def train_from_dataset(
     if spec.name not in MODEL_PRESETS and model_overrides.get("dt") is None and episodes.info.control_dt is not None:
         # Table 1 gives no model step for this task: step at the data's own control step, which always fits.
         model_overrides["dt"] = float(episodes.info.control_dt)
+    if clip_position_limits:
+        if not spec.position_limits:
+            raise ValueError(f"clip_position_limits: {spec.name} observes no limited joint's position to clip")
+        model_overrides["position_limits"] = spec.position_limits
     model_config = model_config.replace(**model_overrides)
     training = training.replace(**(training_overrides or {}))
     episodes.check_compatible(spec, control_dt=model_config.dt)

@@ -92,3 +92,16 @@ def test_an_empty_split_is_a_clear_error(dataset, monkeypatch):
     monkeypatch.setattr(EpisodeDataset, "split", no_test_episodes)
     with pytest.raises(ValueError, match="test split is empty .* at least 2 episodes per snapshot"):
         train_from_dataset(dataset, model_overrides=SMALL_MODEL, training_overrides=SMALL_TRAINING, progress=False)
+
+
+def test_clip_position_limits_gives_the_model_the_tasks_limits(dataset, tmp_path):
+    train_from_dataset(
+        dataset,
+        out_dir=tmp_path / "m",
+        model_overrides=SMALL_MODEL,
+        training_overrides=SMALL_TRAINING,
+        progress=False,
+        clip_position_limits=True,
+    )
+    model, _ = load_model(tmp_path / "m")
+    assert model.config.position_limits == ((0, -1.8, 1.8),)  # the cart's slider
