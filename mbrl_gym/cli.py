@@ -322,6 +322,10 @@ def _cmd_learn(args: argparse.Namespace) -> int:
         )
     if args.optimism_rounds:
         config = config.replace(uncertainty_penalty_by_round=(-abs(args.optimism),) * args.optimism_rounds)
+    if args.multi_step_horizon is not None:
+        training = config.resolved().training
+        assert training is not None
+        config = config.replace(training=training.replace(multi_step_horizon=args.multi_step_horizon))
     if args.keep == "last":
         training = config.resolved().training
         assert training is not None
@@ -527,6 +531,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="hold out one in N 1 s blocks for validation (default 5); 0: train on all data, keep the final weights",
     )
     p.add_argument("--warm-start", action="store_true", help="continue from the previous round's weights")
+    p.add_argument(
+        "--multi-step-horizon",
+        type=int,
+        help="H of each round's multi-step loss (default: Table 1's, at most 5)",
+    )
     p.add_argument(
         "--keep",
         choices=["best", "last"],
