@@ -191,8 +191,8 @@ class AgentConfig(JsonConfig):
             del fields["value"]
         if not fields["clip_position_limits"]:
             del fields["clip_position_limits"]
-        if fields["model"] is not None:
-            fields["model"] = self.model.to_dict() if self.model is not None else None
+        if self.model is not None:
+            fields["model"] = self.model.to_dict()
         return fields
 
     def resolved(self, control_dt: float | None = None) -> AgentConfig:

@@ -41,10 +41,10 @@ def position_limits(env: Any, layout: ObservationLayout) -> tuple[tuple[int, flo
         before = observe()
         tracked: dict[int, list[int]] = {}  # observation index -> the joints it follows
         for joint in range(model.njnt):
-            if int(model.jnt_type[joint]) not in _ONE_DOF or not model.jnt_limited[joint]:
+            low, high = model.jnt_range[joint]
+            if int(model.jnt_type[joint]) not in _ONE_DOF or not model.jnt_limited[joint] or not high > low:
                 continue
             address = model.jnt_qposadr[joint]
-            low, high = model.jnt_range[joint]
             start = float(physics.data.qpos[address])
             follows = None
             for fraction in (0.4, 0.6):
@@ -54,9 +54,8 @@ def position_limits(env: Any, layout: ObservationLayout) -> tuple[tuple[int, flo
                 physics.data.qpos[address] = start
                 hits = set(np.flatnonzero(np.abs(moved - delta) < 1e-6 * max(1.0, abs(delta))).tolist())
                 follows = hits if follows is None else follows & hits
-            if abs(high - low) > 0:
-                for index in follows or ():
-                    tracked.setdefault(index, []).append(joint)
+            for index in follows or ():
+                tracked.setdefault(index, []).append(joint)
         return tuple(
             (index, float(model.jnt_range[joints[0]][0]), float(model.jnt_range[joints[0]][1]))
             for index, joints in sorted(tracked.items())
