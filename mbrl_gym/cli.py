@@ -8,6 +8,7 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
+CLIP_LIMITS_HELP = "the model clips predicted limited-joint positions to their range (cartpole's cart, reacher's wrist)"
 THREADS_HELP = "the cores this job may use (torch, OpenMP and MuJoCo threads); default: the thread policy"
 
 
@@ -473,11 +474,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="update arithmetic (default fp32); bf16 pays only on a GPU or a CPU with AMX/AVX512-BF16",
     )
     p.add_argument("--fused-update", action="store_true", help="Adam as one fused kernel per update")
-    p.add_argument(
-        "--clip-limits",
-        action="store_true",
-        help="the model clips predicted limited-joint positions to their range (cartpole's cart, reacher's wrist)",
-    )
+    p.add_argument("--clip-limits", action="store_true", help=CLIP_LIMITS_HELP)
     p.add_argument("--threads", type=int, help=THREADS_HELP)
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_train_model)
@@ -547,11 +544,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--optimism-rounds", type=int, default=0, help="MPC rounds planned with -|--optimism|")
     p.add_argument("--n-particles", type=int, help="override the preset's particles")
     p.add_argument("--n-iterations", type=int, help="override the preset's CEM iterations")
-    p.add_argument(
-        "--clip-limits",
-        action="store_true",
-        help="the model clips predicted limited-joint positions to their range (cartpole's cart, reacher's wrist)",
-    )
+    p.add_argument("--clip-limits", action="store_true", help=CLIP_LIMITS_HELP)
     p.add_argument("--horizon-s", type=float, help="planning horizon in s (default: Table 1's)")
     p.add_argument(
         "--terminal-value",
