@@ -150,11 +150,8 @@ class AgentConfig(JsonConfig):
 
     def _validate(self) -> None:
         parse_task_name(self.task)  # names an unknown task with the known ones
-        if self.clip_position_limits and not get_task_spec(self.task).position_limits:
-            raise ValueError(
-                f"AgentConfig.clip_position_limits: {self.task} observes no limited joint's position to clip "
-                "(cartpole's cart and reacher's wrist are such joints); leave it False"
-            )
+        if self.clip_position_limits:
+            get_task_spec(self.task).require_position_limits("AgentConfig.clip_position_limits")
         for name in ("episodes_per_round", "updates_per_round"):
             if getattr(self, name) < 1:
                 raise ValueError(f"AgentConfig.{name} must be >= 1, got {getattr(self, name)}")
@@ -210,7 +207,9 @@ class AgentConfig(JsonConfig):
             if self.validation_every == 0:
                 training = training.replace(patience=None, keep="last")
         if self.model is None and self.clip_position_limits:
-            model = model.replace(position_limits=get_task_spec(self.task).position_limits)
+            model = model.replace(
+                position_limits=get_task_spec(self.task).require_position_limits("AgentConfig.clip_position_limits")
+            )
         return self.replace(
             model=model if self.model is None else self.model,
             training=(training if self.training is None else self.training).replace(n_updates=self.updates_per_round),

@@ -1,10 +1,11 @@
 """Observation entries that are the positions of limited joints, and those joints' ranges.
 
 Many suite tasks observe limited joints by their raw position: cartpole's cart (``position[0]``, the slider,
-+-1.8 m), reacher's wrist (``position[1]``, +-160 degrees), finger's two joints, the walkers' and quadrupeds'
-joint angles. The joint cannot pass its limit, but a network fitted on little data near the limit predicts it
-passing (a model of cartpole trained on five episodes put the cart 0.4-0.6 m past its wall 0.25 s ahead), and
-a planner then plans through the wall. ``TaskSpec.position_limits`` lists ``(observation index, low, high)``
++-1.8 m), reacher's wrist (``position[1]``, +-160 degrees), finger's two joints, the swimmer's, hopper's,
+humanoid's and quadruped's joint angles (the walker observes orientations instead: none). The joint cannot
+pass its limit, but a network fitted on little data near the limit predicts it passing (a model of cartpole
+trained on five episodes put the cart 0.4-0.6 m past its wall 0.25 s ahead), and a planner then plans through
+the wall. ``TaskSpec.position_limits`` lists ``(observation index, low, high)``
 for each; ``ModelConfig.position_limits`` clips a learned model's predictions of those entries to the range.
 
 They are found from the simulator, not listed by hand: an entry is a joint's position when moving that joint

@@ -132,6 +132,15 @@ class TaskSpec:
     def has_batched_reward(self) -> bool:
         return self.reward is not None
 
+    def require_position_limits(self, setting: str) -> tuple[tuple[int, float, float], ...]:
+        """``position_limits``, or a ``ValueError`` naming ``setting`` (what asked to clip) where there are none."""
+        if not self.position_limits:
+            raise ValueError(
+                f"{setting}: {self.name} observes no limited joint's position to clip (cartpole's cart and "
+                "reacher's wrist are such joints); leave it off"
+            )
+        return self.position_limits
+
     def episode_steps(self, control_dt: float | None = None, time_limit_s: float | None = None) -> int | None:
         """Control steps per episode of ``time_limit_s`` (default dm_control's) at ``control_dt``
         (default dm_control's); None if unbounded."""

@@ -49,9 +49,7 @@ def train_from_dataset(
         # Table 1 gives no model step for this task: step at the data's own control step, which always fits.
         model_overrides["dt"] = float(episodes.info.control_dt)
     if clip_position_limits:
-        if not spec.position_limits:
-            raise ValueError(f"clip_position_limits: {spec.name} observes no limited joint's position to clip")
-        model_overrides["position_limits"] = spec.position_limits
+        model_overrides["position_limits"] = spec.require_position_limits("clip_position_limits")
     model_config = model_config.replace(**model_overrides)
     training = training.replace(**(training_overrides or {}))
     episodes.check_compatible(spec, control_dt=model_config.dt)
