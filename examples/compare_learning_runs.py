@@ -1,7 +1,8 @@
 """Compare `mbrl-gym learn` runs: each episode's score against environment steps, as a table and a plot.
 
 Give each run as LABEL=FOLDER (several folders per label are seeds: the table shows each, the plot their
-mean and range), and optional reference lines as NAME=SCORE:
+mean and range), and optional reference lines as NAME=SCORE; both split at the last "=", so a label may hold one
+("H = 10=runs/learn/h10-seed0"):
 
     python examples/compare_learning_runs.py \
         "early stop=runs/learn/cold-cartpole-swingup-seed0" "early stop=runs/learn/cold-cartpole-swingup-seed1" \
@@ -50,10 +51,20 @@ def main(argv: list[str] | None = None) -> dict:
 
     groups: dict[str, list[list[float]]] = defaultdict(list)
     for item in args.runs:
-        label, sep, folder = item.partition("=")
-        if not sep:
+        label, sep, folder = item.rpartition("=")
+        if not sep or not label or not folder:
             parser.error(f"give runs as LABEL=FOLDER, got {item!r}")
-        groups[label].append(episode_scores(folder))
+        try:
+            groups[label].append(episode_scores(folder))
+        except (FileNotFoundError, KeyError, ValueError) as error:
+            parser.error(f"run {item!r}: cannot read its scores ({error})")
+    references = []
+    for item in args.reference:
+        name, _, score = item.rpartition("=")
+        try:
+            references.append((name, float(score)))
+        except ValueError:
+            parser.error(f"give references as NAME=SCORE with a number, got {item!r}")
     width = max(len(scores) for runs in groups.values() for scores in runs)
     print("| run | " + " | ".join(str(k + 1) for k in range(width)) + " |")
     print("|---" * (width + 1) + "|")
@@ -69,10 +80,9 @@ def main(argv: list[str] | None = None) -> dict:
         (line,) = ax.plot(steps, table.mean(0), "o-", label=f"{label} (mean of {len(runs)})")
         if len(runs) > 1:
             ax.fill_between(steps, table.min(0), table.max(0), color=line.get_color(), alpha=0.2)
-    for item in args.reference:
-        name, _, score = item.partition("=")
-        ax.axhline(float(score), linestyle="--", color="0.4")
-        ax.annotate(name, (ax.get_xlim()[0], float(score)), xytext=(4, 3), textcoords="offset points", fontsize=8)
+    for name, score in references:
+        ax.axhline(score, linestyle="--", color="0.4")
+        ax.annotate(name, (ax.get_xlim()[0], score), xytext=(4, 3), textcoords="offset points", fontsize=8)
     ax.set_xlabel("environment steps")
     ax.set_ylabel("episode score (dm_control reward)")
     ax.set_ylim(0, 1000)

@@ -9,6 +9,7 @@ from collections.abc import Sequence
 from typing import Any
 
 CLIP_LIMITS_HELP = "the model clips predicted limited-joint positions to their range (cartpole's cart, reacher's wrist)"
+ELITE_MEAN_HELP = "execute the mean of the best 10%% of sequences, not the best one (the paper's argmax)"
 THREADS_HELP = "the cores this job may use (torch, OpenMP and MuJoCo threads); default: the thread policy"
 
 
@@ -120,6 +121,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         for k, v in {
             "n_particles": args.n_particles,
             "n_iterations": args.n_iterations,
+            "argmax": False if args.elite_mean else None,
             "precision": args.precision,
             "uncertainty_penalty": args.uncertainty_penalty,
         }.items()
@@ -299,6 +301,7 @@ def _cmd_learn(args: argparse.Namespace) -> int:
             "uncertainty_penalty": args.uncertainty_penalty,
             "n_particles": args.n_particles,
             "n_iterations": args.n_iterations,
+            "argmax": False if args.elite_mean else None,
             "horizon_s": args.horizon_s,
         }.items()
         if v is not None
@@ -423,6 +426,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--time-limit-s", type=float, help="episode length in s (default: dm_control's)")
     p.add_argument("--n-particles", type=int, help="override the preset's particles")
     p.add_argument("--n-iterations", type=int, help="override the preset's CEM iterations")
+    p.add_argument("--elite-mean", action="store_true", help=ELITE_MEAN_HELP)
     p.add_argument("--precision", choices=["fp32", "bf16"], help="learned model's dtype in rollouts (default fp32)")
     p.add_argument("--uncertainty-penalty", type=float, help="lambda: members' mean return - lambda x their spread")
     p.add_argument("--threads", type=int, help=THREADS_HELP)
@@ -544,6 +548,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--optimism-rounds", type=int, default=0, help="MPC rounds planned with -|--optimism|")
     p.add_argument("--n-particles", type=int, help="override the preset's particles")
     p.add_argument("--n-iterations", type=int, help="override the preset's CEM iterations")
+    p.add_argument("--elite-mean", action="store_true", help=ELITE_MEAN_HELP)
     p.add_argument("--clip-limits", action="store_true", help=CLIP_LIMITS_HELP)
     p.add_argument("--horizon-s", type=float, help="planning horizon in s (default: Table 1's)")
     p.add_argument(

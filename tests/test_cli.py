@@ -35,6 +35,10 @@ def test_evaluate_command_prints_scores(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "cartpole-swingup (true model), 1 episodes" in out
     assert (tmp_path / "ev" / "summary.json").exists()
+    assert json.loads((tmp_path / "ev" / "config.json").read_text())["planner"]["argmax"]
+    elite = [*args[:-4], str(tmp_path / "elite"), "--no-progress", "--threads", "1", "--elite-mean"]
+    assert main(elite) == 0
+    assert json.loads((tmp_path / "elite" / "config.json").read_text())["planner"]["argmax"] is False
 
 
 def test_errors_exit_with_code_2(capsys):

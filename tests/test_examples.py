@@ -166,10 +166,23 @@ def test_compare_learning_runs(tmp_path):
     result = example.main([runs[0][1], runs[1][1], "--reference", "true=500", "--out", "curves.png"])
     assert result["scores"]["loop"] == [runs[0][0], runs[1][0]]
     assert (tmp_path / "curves.png").stat().st_size > 0
-    from_record = example.main(["loop=run0/agent_state.json", "--out", "record.png"])  # a run's small record alone
-    assert from_record["scores"]["loop"] == [runs[0][0]]
-    with pytest.raises(FileNotFoundError, match="no episodes/ folder"):
-        example.main(["x=nowhere"])
+    from_record = example.main(["H = 1=run0/agent_state.json", "--out", "record.png"])  # a run's small record alone
+    assert from_record["scores"]["H = 1"] == [runs[0][0]]  # a label may hold "="
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["x=nowhere"], "no episodes/ folder"),
+        (["nowhere"], "LABEL=FOLDER"),
+        (["x=run0", "--reference", "true=high"], "NAME=SCORE with a number"),
+    ],
+)
+def test_compare_learning_runs_bad_arguments(tmp_path, capsys, argv, message):
+    (tmp_path / "run0" / "episodes").mkdir(parents=True)
+    with pytest.raises(SystemExit) as exit_info:
+        load_example("compare_learning_runs").main(argv)
+    assert exit_info.value.code == 2 and message in capsys.readouterr().err
 
 
 def test_random_episode_coverage():

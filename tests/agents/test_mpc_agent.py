@@ -444,11 +444,12 @@ def test_learn_command_terminal_value(tmp_path, capsys):
     out = tmp_path / "run"
     args = ["learn", "--task", TASK, "--timesteps", "100", "--time-limit-s", "0.5", "--updates-per-round", "20"]
     args += ["--n-particles", "8", "--n-iterations", "2", "--horizon-s", "0.1", "--terminal-value"]
-    args += ["--value-updates", "20", "--clip-limits", "--multi-step-horizon", "3"]
+    args += ["--value-updates", "20", "--clip-limits", "--multi-step-horizon", "3", "--elite-mean"]
     assert main([*args, "--no-progress", "--threads", "1", "--out", str(out)]) == 0
     record = json.loads((out / "config.json").read_text())["agent"]
     assert record["value"]["n_updates"] == 20 and record["planner"]["horizon_s"] == 0.1
     assert record["planner"]["n_iterations"] == 2 and record["planner"]["n_particles"] == 8
+    assert record["planner"]["argmax"] is False
     assert record["clip_position_limits"] and record["model"]["position_limits"] == [[0, -1.8, 1.8]]
     assert record["training"]["multi_step_horizon"] == 3 and record["training"]["n_updates"] == 20
     model, _ = load_model(out / "rounds" / "round_001" / "model")
