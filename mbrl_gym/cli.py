@@ -111,23 +111,24 @@ def _model_label(model: str) -> str:
     return (path.parent.name if path.name == "model.pt" else path.stem) or "model"
 
 
+# PlannerConfig fields that a command's flag of the same name overrides.
+_PLANNER_FLAGS = ("n_particles", "n_iterations", "horizon_s", "precision", "uncertainty_penalty")
+
+
+def _planner_overrides(args: argparse.Namespace) -> dict[str, Any]:
+    """The planner fields set on the command line, for ``planner_preset``; a command without a flag leaves it."""
+    # "is not None": a 0 must reach the config's check, not silently mean "the preset's".
+    overrides = {name: getattr(args, name) for name in _PLANNER_FLAGS if getattr(args, name, None) is not None}
+    if getattr(args, "elite_mean", False):
+        overrides["argmax"] = False
+    return overrides
+
+
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from mbrl_gym.evaluation import EvaluationConfig, evaluate
     from mbrl_gym.planning import TRUE_MODEL, planner_preset
 
-    # "is not None": a 0 must reach the config's check, not silently mean "the preset's".
-    overrides = {
-        k: v
-        for k, v in {
-            "n_particles": args.n_particles,
-            "n_iterations": args.n_iterations,
-            "argmax": False if args.elite_mean else None,
-            "precision": args.precision,
-            "uncertainty_penalty": args.uncertainty_penalty,
-        }.items()
-        if v is not None
-    }
-    planner = planner_preset(args.task, **overrides)
+    planner = planner_preset(args.task, **_planner_overrides(args))
     config = EvaluationConfig(
         task=args.task,
         model=TRUE_MODEL if args.model is None else args.model,
@@ -295,17 +296,7 @@ def _cmd_learn(args: argparse.Namespace) -> int:
         config = config.replace(warm_start=True)
     if args.clip_limits:
         config = config.replace(clip_position_limits=True)
-    planner_overrides = {
-        k: v
-        for k, v in {
-            "uncertainty_penalty": args.uncertainty_penalty,
-            "n_particles": args.n_particles,
-            "n_iterations": args.n_iterations,
-            "argmax": False if args.elite_mean else None,
-            "horizon_s": args.horizon_s,
-        }.items()
-        if v is not None
-    }
+    planner_overrides = _planner_overrides(args)
     if planner_overrides:
         from mbrl_gym.planning.config import planner_preset
 
