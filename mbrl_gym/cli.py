@@ -9,6 +9,9 @@ from collections.abc import Sequence
 from typing import Any
 
 CLIP_LIMITS_HELP = "the model clips predicted limited-joint positions to their range (cartpole's cart, reacher's wrist)"
+UNIT_PAIRS_HELP = (
+    "the model keeps predicted (cos, sin) pairs on the unit circle (cartpole's pole, walker's orientations)"
+)
 ELITE_MEAN_HELP = "execute the mean of the best 10%% of sequences, not the best one (the paper's argmax)"
 THREADS_HELP = "the cores this job may use (torch, OpenMP and MuJoCo threads); default: the thread policy"
 
@@ -228,6 +231,7 @@ def _cmd_train_model(args: argparse.Namespace) -> int:
         training_overrides=training_overrides,
         progress=not args.no_progress,
         clip_position_limits=args.clip_limits,
+        project_unit_pairs=args.unit_pairs,
     )
     best = result.best
     print(
@@ -296,6 +300,8 @@ def _cmd_learn(args: argparse.Namespace) -> int:
         config = config.replace(warm_start=True)
     if args.clip_limits:
         config = config.replace(clip_position_limits=True)
+    if args.unit_pairs:
+        config = config.replace(project_unit_pairs=True)
     planner_overrides = _planner_overrides(args)
     if planner_overrides:
         from mbrl_gym.planning.config import planner_preset
@@ -470,6 +476,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--fused-update", action="store_true", help="Adam as one fused kernel per update")
     p.add_argument("--clip-limits", action="store_true", help=CLIP_LIMITS_HELP)
+    p.add_argument("--unit-pairs", action="store_true", help=UNIT_PAIRS_HELP)
     p.add_argument("--threads", type=int, help=THREADS_HELP)
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_train_model)
@@ -541,6 +548,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--n-iterations", type=int, help="override the preset's CEM iterations")
     p.add_argument("--elite-mean", action="store_true", help=ELITE_MEAN_HELP)
     p.add_argument("--clip-limits", action="store_true", help=CLIP_LIMITS_HELP)
+    p.add_argument("--unit-pairs", action="store_true", help=UNIT_PAIRS_HELP)
     p.add_argument("--horizon-s", type=float, help="planning horizon in s (default: Table 1's)")
     p.add_argument(
         "--terminal-value",

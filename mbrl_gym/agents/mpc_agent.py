@@ -107,6 +107,10 @@ class AgentConfig(JsonConfig):
             ranges (``TaskSpec.position_limits``, ``ModelConfig.position_limits``: cartpole's cart, reacher's
             wrist), so the planner cannot plan through a limit the network has not learnt. Off by default (the
             paper's models); an error for a task with no such joint observed.
+        project_unit_pairs: the model keeps its predictions of each angle observed as a (cosine, sine) pair on
+            the unit circle (``TaskSpec.unit_pairs``, ``ModelConfig.unit_pairs``: cartpole's pole, the walker's
+            orientations), where an unconstrained network drifts off it over a long plan. Off by default (the
+            paper's models); an error for a task that observes no such pair.
         training: each round's optimisation; default Table 1's with the multi-step horizon capped at 5
             (the loop retrains every round: H = 5 costs a quarter of cartpole's H = 20, and the paper's
             ablation finds H of 3-5 best), validated every 500 updates and stopped after 2 validations
@@ -140,6 +144,7 @@ class AgentConfig(JsonConfig):
     validation_every: int = 5
     model: ModelConfig | None = None
     clip_position_limits: bool = False
+    project_unit_pairs: bool = False
     training: TrainingConfig | None = None
     planner: PlannerConfig | None = None
     value: ValueConfig | None = None
@@ -152,6 +157,8 @@ class AgentConfig(JsonConfig):
         parse_task_name(self.task)  # names an unknown task with the known ones
         if self.clip_position_limits:
             get_task_spec(self.task).require_position_limits("AgentConfig.clip_position_limits")
+        if self.project_unit_pairs:
+            get_task_spec(self.task).require_unit_pairs("AgentConfig.project_unit_pairs")
         for name in ("episodes_per_round", "updates_per_round"):
             if getattr(self, name) < 1:
                 raise ValueError(f"AgentConfig.{name} must be >= 1, got {getattr(self, name)}")
@@ -179,15 +186,17 @@ class AgentConfig(JsonConfig):
 
     def to_dict(self) -> dict[str, Any]:
         """The fields as a dict; ``initial_noise_beta`` only where it is not 0, ``value`` where it is set,
-        ``clip_position_limits`` where it is True and the model's ``angle_dims`` and ``position_limits`` only
-        where they are not empty (they came later), so the folders of runs made before them still resume."""
+        ``clip_position_limits`` and ``project_unit_pairs`` where they are True and the model's ``angle_dims``,
+        ``position_limits`` and ``unit_pairs`` only where they are not empty (they came later), so the folders of
+        runs made before them still resume."""
         fields = super().to_dict()
         if fields["initial_noise_beta"] == 0:
             del fields["initial_noise_beta"]
         if fields["value"] is None:
             del fields["value"]
-        if not fields["clip_position_limits"]:
-            del fields["clip_position_limits"]
+        for flag in ("clip_position_limits", "project_unit_pairs"):
+            if not fields[flag]:
+                del fields[flag]
         if self.model is not None:
             fields["model"] = self.model.to_dict()
         return fields
@@ -206,10 +215,11 @@ class AgentConfig(JsonConfig):
             )
             if self.validation_every == 0:
                 training = training.replace(patience=None, keep="last")
+        spec = get_task_spec(self.task)
         if self.model is None and self.clip_position_limits:
-            model = model.replace(
-                position_limits=get_task_spec(self.task).require_position_limits("AgentConfig.clip_position_limits")
-            )
+            model = model.replace(position_limits=spec.require_position_limits("AgentConfig.clip_position_limits"))
+        if self.model is None and self.project_unit_pairs:
+            model = model.replace(unit_pairs=spec.require_unit_pairs("AgentConfig.project_unit_pairs"))
         return self.replace(
             model=model if self.model is None else self.model,
             training=(training if self.training is None else self.training).replace(n_updates=self.updates_per_round),

@@ -13,7 +13,7 @@ from dm_control.rl import control
 
 from mbrl_gym._gl import allow_headless
 from mbrl_gym.common.timesteps import multiple_of
-from mbrl_gym.envs.angles import angle_dims
+from mbrl_gym.envs.angles import angle_dims, cosine_sine_pairs
 from mbrl_gym.envs.layout import ObservationLayout
 from mbrl_gym.envs.limits import position_limits
 from mbrl_gym.envs.rewards import RewardContext, TaskReward, reward_factory
@@ -98,6 +98,8 @@ class TaskSpec:
             learned models read as ``(cos, sin)``; ``()`` for most tasks.
         position_limits: ``(index, low, high)`` per flat-observation entry that is a limited joint's position,
             with the joint's range (``envs.limits``); ``ModelConfig.position_limits`` can clip predictions to it.
+        unit_pairs: ``(i, j)`` per pair of flat-observation entries that are one angle's cosine and sine
+            (``envs.angles.cosine_sine_pairs``); ``ModelConfig.unit_pairs`` can keep predictions on the unit circle.
     """
 
     domain: str
@@ -111,6 +113,7 @@ class TaskSpec:
     reward: TaskReward | None = field(repr=False)
     angle_dims: tuple[int, ...] = ()
     position_limits: tuple[tuple[int, float, float], ...] = ()
+    unit_pairs: tuple[tuple[int, int], ...] = ()
 
     @property
     def name(self) -> str:
@@ -140,6 +143,15 @@ class TaskSpec:
                 "reacher's wrist are such joints); leave it off"
             )
         return self.position_limits
+
+    def require_unit_pairs(self, setting: str) -> tuple[tuple[int, int], ...]:
+        """``unit_pairs``, or a ``ValueError`` naming ``setting`` (what asked to project) where there are none."""
+        if not self.unit_pairs:
+            raise ValueError(
+                f"{setting}: {self.name} observes no angle as a (cosine, sine) pair to keep on the unit circle "
+                "(cartpole's pole and the walker's orientations are such pairs); leave it off"
+            )
+        return self.unit_pairs
 
     def episode_steps(self, control_dt: float | None = None, time_limit_s: float | None = None) -> int | None:
         """Control steps per episode of ``time_limit_s`` (default dm_control's) at ``control_dt``
@@ -176,6 +188,7 @@ def build_task_spec(domain: str, task: str, env: control.Environment, time_limit
         reward=reward,
         angle_dims=angle_dims(domain, layout),
         position_limits=position_limits(env, layout),
+        unit_pairs=cosine_sine_pairs(env, layout),
     )
 
 

@@ -34,6 +34,10 @@ class ModelConfig(JsonConfig):
             plan through the joint's limit where the network extrapolates past it. Empty by default (the
             paper's models); ``TaskSpec.position_limits`` has a task's joints (``mbrl-gym learn
             --clip-limits``).
+        unit_pairs: ``(i, j)`` per pair of observation entries that are one angle's cosine and sine (cartpole's
+            pole, the walker's body orientations): every predicted step is projected back onto the unit circle,
+            so a rollout cannot drift to a cosine above 1 or a pole that shrinks. Empty by default (the paper's
+            models); ``TaskSpec.unit_pairs`` has a task's pairs (``mbrl-gym learn --unit-pairs``).
     """
 
     kind: ModelKind = "deterministic"
@@ -45,6 +49,7 @@ class ModelConfig(JsonConfig):
     sigma_max: float = 1.0
     angle_dims: tuple[int, ...] = ()
     position_limits: tuple[tuple[int, float, float], ...] = ()
+    unit_pairs: tuple[tuple[int, int], ...] = ()
 
     def _validate(self) -> None:
         # kind is a Literal: the base class has checked it against ModelKind's values.
@@ -76,12 +81,26 @@ class ModelConfig(JsonConfig):
                 f"ModelConfig: entries {sorted(set(indices) & set(self.angle_dims))} are in both angle_dims "
                 "(unlimited hinges) and position_limits (limited joints); a joint is one or the other"
             )
+        paired = [index for pair in self.unit_pairs for index in pair]
+        if (
+            any(len(pair) != 2 for pair in self.unit_pairs)
+            or any(i < 0 for i in paired)
+            or len(set(paired)) != len(paired)
+        ):
+            raise ValueError(
+                f"ModelConfig.unit_pairs must be (cosine, sine) pairs of distinct indices >= 0, got {self.unit_pairs}"
+            )
+        if set(paired) & (set(indices) | set(self.angle_dims)):
+            raise ValueError(
+                f"ModelConfig: entries {sorted(set(paired) & (set(indices) | set(self.angle_dims)))} are in "
+                "unit_pairs (an angle's cosine and sine) and in angle_dims or position_limits (raw positions)"
+            )
 
     def to_dict(self) -> dict[str, Any]:
-        """The fields as a dict; ``angle_dims`` and ``position_limits`` only where they are not empty (they came
-        later), so the records of configs from before them (agent and model folders) still match."""
+        """The fields as a dict; ``angle_dims``, ``position_limits`` and ``unit_pairs`` only where they are not
+        empty (they came later), so the records of configs from before them (agent and model folders) still match."""
         fields = super().to_dict()
-        for name in ("angle_dims", "position_limits"):
+        for name in ("angle_dims", "position_limits", "unit_pairs"):
             if not fields[name]:
                 del fields[name]
         return fields

@@ -20,6 +20,7 @@ from mbrl_gym.models.config import ModelConfig
 
 _ACTIVATIONS = {"silu": nn.SiLU, "relu": nn.ReLU, "elu": nn.ELU}
 _Layer = tuple[torch.Tensor, torch.Tensor]  # a fused layer's (weight, bias)
+_MIN_NORM = 1e-6  # a (cosine, sine) pair predicted at the origin keeps its (zero) direction, not a NaN
 
 
 class EnsembleLinear(nn.Module):
@@ -122,6 +123,11 @@ class DynamicsEnsemble(nn.Module):
             raise ValueError(
                 f"ModelConfig.position_limits {config.position_limits} indexes past the observation's {obs_dim} entries"
             )
+        self.unit_pairs = [(int(i), int(j)) for i, j in config.unit_pairs]
+        if self.unit_pairs and max(max(pair) for pair in self.unit_pairs) >= obs_dim:
+            raise ValueError(
+                f"ModelConfig.unit_pairs {config.unit_pairs} indexes past the observation's {obs_dim} entries"
+            )
         self.obs_norm = Standardizer(self.n_features)  # over features(obs)
         self.action_norm = Standardizer(action_dim)
         self.target_norm = Standardizer(obs_dim)
@@ -220,16 +226,20 @@ class DynamicsEnsemble(nn.Module):
         if sample and std is not None:
             noise = torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
             mean = mean + std * noise
-        return self.clip_limits(obs + self.dt * self.target_norm.denormalize(mean))
+        return self.constrain(obs + self.dt * self.target_norm.denormalize(mean))
 
-    def clip_limits(self, obs: torch.Tensor, dim: int = -1) -> torch.Tensor:
-        """``obs`` (entries along ``dim``) with each ``position_limits`` entry clipped to its range; ``obs`` itself
-        where there are none. Out of place, so gradients flow to the entries inside their range."""
-        if not self.position_limits:
+    def constrain(self, obs: torch.Tensor, dim: int = -1) -> torch.Tensor:
+        """``obs`` (entries along ``dim``) with each ``position_limits`` entry clipped to its range and each
+        ``unit_pairs`` pair scaled onto the unit circle; ``obs`` itself where there are neither. Out of place, so
+        gradients flow through."""
+        if not self.position_limits and not self.unit_pairs:
             return obs
         entries = list(obs.unbind(dim))
         for index, low, high in self.position_limits:
             entries[index] = entries[index].clamp(low, high)
+        for i, j in self.unit_pairs:
+            norm = torch.hypot(entries[i], entries[j]).clamp_min(_MIN_NORM)
+            entries[i], entries[j] = entries[i] / norm, entries[j] / norm
         return torch.stack(entries, dim)
 
     def rollout(
@@ -347,6 +357,10 @@ class DynamicsEnsemble(nn.Module):
                 x_t = torch.bmm(head_w, h.transpose(1, 2), out=out[t]).add_(state).add_(head_b)
             for index, low, high in self.position_limits:
                 x_t[:, index].clamp_(low, high)
+            for i, j in self.unit_pairs:
+                norm = torch.hypot(x_t[:, i], x_t[:, j]).clamp_min_(_MIN_NORM)
+                x_t[:, i].div_(norm)
+                x_t[:, j].div_(norm)
             state = x_t
             inputs[:, :n_features] = self.features(x_t, dim=1)
         # [T, E * s, O, B / s] -> [E, B, T, O]

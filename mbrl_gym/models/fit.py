@@ -21,6 +21,7 @@ def train_from_dataset(
     training_overrides: dict[str, Any] | None = None,
     progress: bool = True,
     clip_position_limits: bool = False,
+    project_unit_pairs: bool = False,
 ) -> FitResult:
     """Fit the task's Table 1 model of ``kind`` (with overrides) on a dataset's training episodes,
     validating on its held-out ones (the split stored with the dataset). For a task without a Table 1
@@ -35,6 +36,8 @@ def train_from_dataset(
         model_overrides, training_overrides: fields of ``ModelConfig`` / ``TrainingConfig``.
         clip_position_limits: the model clips its predictions of the task's limited-joint positions to their
             ranges (``TaskSpec.position_limits`` into ``ModelConfig.position_limits``).
+        project_unit_pairs: the model keeps its predictions of angles observed as (cosine, sine) pairs on the
+            unit circle (``TaskSpec.unit_pairs`` into ``ModelConfig.unit_pairs``).
     """
     from mbrl_gym.data.loader import load_episodes
 
@@ -50,6 +53,8 @@ def train_from_dataset(
         model_overrides["dt"] = float(episodes.info.control_dt)
     if clip_position_limits:
         model_overrides["position_limits"] = spec.require_position_limits("clip_position_limits")
+    if project_unit_pairs:
+        model_overrides["unit_pairs"] = spec.require_unit_pairs("project_unit_pairs")
     model_config = model_config.replace(**model_overrides)
     training = training.replace(**(training_overrides or {}))
     episodes.check_compatible(spec, control_dt=model_config.dt)

@@ -444,13 +444,14 @@ def test_learn_command_terminal_value(tmp_path, capsys):
     out = tmp_path / "run"
     args = ["learn", "--task", TASK, "--timesteps", "100", "--time-limit-s", "0.5", "--updates-per-round", "20"]
     args += ["--n-particles", "8", "--n-iterations", "2", "--horizon-s", "0.1", "--terminal-value"]
-    args += ["--value-updates", "20", "--clip-limits", "--multi-step-horizon", "3", "--elite-mean"]
+    args += ["--value-updates", "20", "--clip-limits", "--multi-step-horizon", "3", "--elite-mean", "--unit-pairs"]
     assert main([*args, "--no-progress", "--threads", "1", "--out", str(out)]) == 0
     record = json.loads((out / "config.json").read_text())["agent"]
     assert record["value"]["n_updates"] == 20 and record["planner"]["horizon_s"] == 0.1
     assert record["planner"]["n_iterations"] == 2 and record["planner"]["n_particles"] == 8
     assert record["planner"]["argmax"] is False
     assert record["clip_position_limits"] and record["model"]["position_limits"] == [[0, -1.8, 1.8]]
+    assert record["project_unit_pairs"] and record["model"]["unit_pairs"] == [[1, 2]]
     assert record["training"]["multi_step_horizon"] == 3 and record["training"]["n_updates"] == 20
     model, _ = load_model(out / "rounds" / "round_001" / "model")
     assert model.config.position_limits == ((0, -1.8, 1.8),)
@@ -464,3 +465,11 @@ def test_clip_position_limits_fills_the_model_from_the_task_and_needs_a_limited_
     assert config.model.position_limits == get_task_spec(TASK).position_limits == ((0, -1.8, 1.8),)
     with pytest.raises(ValueError, match="walker-walk observes no limited joint's position to clip"):
         AgentConfig(task="walker-walk", clip_position_limits=True)
+
+
+def test_project_unit_pairs_fills_the_model_from_the_task_and_needs_a_pair():
+    assert tiny().resolved().model.unit_pairs == () and "project_unit_pairs" not in tiny().to_dict()
+    config = AgentConfig(task=TASK, project_unit_pairs=True).resolved()
+    assert config.model.unit_pairs == get_task_spec(TASK).unit_pairs == ((1, 2),)
+    with pytest.raises(ValueError, match="reacher-hard observes no angle as a \\(cosine, sine\\) pair"):
+        AgentConfig(task="reacher-hard", project_unit_pairs=True)

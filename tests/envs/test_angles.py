@@ -4,7 +4,7 @@ import pytest
 from dm_control import suite
 
 from mbrl_gym.envs import get_task_spec
-from mbrl_gym.envs.angles import UNLIMITED_ANGLES, angle_dims
+from mbrl_gym.envs.angles import UNLIMITED_ANGLES, angle_dims, cosine_sine_pairs
 from mbrl_gym.envs.layout import ObservationLayout
 from mbrl_gym.envs.task_spec import load_dm_env
 from mbrl_gym.models import model_preset
@@ -56,3 +56,35 @@ def test_angle_dims_out_of_an_entry_is_a_clear_error(monkeypatch):
     layout = ObservationLayout({"position": 2, "to_target": 2, "velocity": 2})
     with pytest.raises(ValueError, match="angle element 2 of observation entry 'position' is out of range"):
         angle_dims("reacher", layout)
+
+
+def test_cosine_sine_pairs_of_cartpole_walker_and_acrobot():
+    assert get_task_spec("cartpole-swingup").unit_pairs == ((1, 2),)  # the pole's (cos, sin) in position
+    assert get_task_spec("walker-walk").unit_pairs == tuple((i, i + 1) for i in range(0, 14, 2))  # 7 bodies' (xx, xz)
+    assert get_task_spec("acrobot-swingup").unit_pairs == ((0, 2), (1, 3))  # horizontal(2) then vertical(2)
+    # Raw angles, a fingertip's offset, limited joints: no pair.
+    assert get_task_spec("reacher-hard").unit_pairs == () == get_task_spec("finger-spin").unit_pairs
+
+
+@pytest.mark.parametrize("task", ["cartpole-swingup", "walker-walk", "acrobot-swingup", "pendulum-swingup"])
+def test_found_pairs_stay_on_the_unit_circle_along_a_simulated_episode_and_the_state_is_restored(task):
+    domain, name = task.split("-")
+    env, _ = load_dm_env(domain, name, seed=1)
+    try:
+        env.reset()
+        layout = ObservationLayout.from_spec(env.observation_spec())
+        state = env.physics.get_state().copy()
+        pairs = cosine_sine_pairs(env, layout)
+        np.testing.assert_array_equal(env.physics.get_state(), state)
+        assert pairs
+        spec, rng = env.action_spec(), np.random.default_rng(0)
+        observations = []
+        for _ in range(100):
+            step = env.step(rng.uniform(spec.minimum, spec.maximum, spec.shape))
+            observations.append(layout.flatten(step.observation))
+        obs = np.stack(observations)
+        for i, j in pairs:  # dm_control's own observations, not the poses the search tried
+            np.testing.assert_allclose(obs[:, i] ** 2 + obs[:, j] ** 2, 1.0, atol=1e-9)
+            assert obs[:, i].std() > 1e-3 and obs[:, j].std() > 1e-3
+    finally:
+        env.close()

@@ -324,6 +324,54 @@ def test_position_limits_are_checked_against_the_model():
     assert ModelConfig.from_dict(json.loads(config.to_json())) == config
 
 
+def paired_model(pairs=((0, 2),)):
+    """A 4-entry model whose rate head is scaled up, so unprojected (cos, sin) predictions leave the circle fast."""
+    torch.manual_seed(0)
+    model = DynamicsEnsemble(ModelConfig(hidden_sizes=(16, 16), unit_pairs=pairs, dt=0.05), 4, 2)
+    with torch.no_grad():
+        model.head.weight.mul_(20)
+        model.head.bias.add_(5)
+    return model
+
+
+@pytest.mark.parametrize("threads, n_seq", [(2, 64), (1, 7)])
+def test_predicted_cosine_sine_pairs_stay_on_the_unit_circle_and_the_rest_is_unchanged(threads, n_seq):
+    model = paired_model()
+    angle = torch.rand(n_seq) * 6.28
+    obs0 = torch.stack([angle.cos(), torch.rand(n_seq), angle.sin(), torch.rand(n_seq)], -1)
+    actions = torch.randn(n_seq, 8, 2)
+    free = DynamicsEnsemble(model.config.replace(unit_pairs=()), 4, 2)
+    free.load_state_dict(model.state_dict())
+    with torch.inference_mode():
+        projected, unprojected = model.rollout(obs0, actions), free.rollout(obs0, actions)
+    # Without the projection the pair leaves the circle (the test can fail); with it every step is on it.
+    assert (torch.hypot(unprojected[..., 0], unprojected[..., 2]) - 1).abs().max() > 0.5
+    torch.testing.assert_close(torch.hypot(projected[..., 0], projected[..., 2]), torch.ones(projected.shape[:-1]))
+    # The first step is the unprojected one scaled onto the circle: its direction and the other entries kept.
+    first = unprojected[:, :, 0].clone()
+    first[..., [0, 2]] /= torch.hypot(first[..., 0], first[..., 2])[..., None]
+    torch.testing.assert_close(projected[:, :, 0], first)
+    assert_fused_rollout_equals_stepping(model, obs0, actions, threads)
+
+
+def test_unit_pairs_are_checked_and_saved(tmp_path):
+    with pytest.raises(ValueError, match="pairs of distinct indices"):
+        ModelConfig(unit_pairs=((0, 0),))
+    with pytest.raises(ValueError, match="pairs of distinct indices"):
+        ModelConfig(unit_pairs=((0, 1), (1, 2)))
+    with pytest.raises(ValueError, match=r"entries \[1\] are in unit_pairs"):
+        ModelConfig(unit_pairs=((1, 2),), position_limits=((1, -1.0, 1.0),))
+    with pytest.raises(ValueError, match="indexes past the observation's 4 entries"):
+        DynamicsEnsemble(ModelConfig(unit_pairs=((2, 4),)), 4, 2)
+    assert "unit_pairs" not in ModelConfig().to_dict()
+    config = ModelConfig(unit_pairs=((1, 2),))
+    assert ModelConfig.from_dict(json.loads(config.to_json())) == config
+    model = paired_model()
+    save_model(model, tmp_path / "model.pt", {"task": "test"})
+    loaded, _ = load_model(tmp_path)
+    assert loaded.config.unit_pairs == ((0, 2),)
+
+
 def test_a_saved_model_keeps_its_position_limits(tmp_path):
     model = limited_model()
     save_model(model, tmp_path / "model.pt", {"task": "test"})

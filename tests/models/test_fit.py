@@ -102,6 +102,8 @@ def test_clip_position_limits_gives_the_model_the_tasks_limits(dataset, tmp_path
         training_overrides=SMALL_TRAINING,
         progress=False,
         clip_position_limits=True,
+        project_unit_pairs=True,
     )
     model, _ = load_model(tmp_path / "m")
     assert model.config.position_limits == ((0, -1.8, 1.8),)  # the cart's slider
+    assert model.config.unit_pairs == ((1, 2),)  # the pole's (cos, sin)
