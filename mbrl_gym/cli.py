@@ -141,6 +141,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         time_limit_s=args.time_limit_s,
         n_threads=args.threads,
         device=args.device,
+        project_unit_pairs=args.unit_pairs,
     )
     if config.model != TRUE_MODEL:
         _check_device(config.device)
@@ -424,6 +425,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--n-particles", type=int, help="override the preset's particles")
     p.add_argument("--n-iterations", type=int, help="override the preset's CEM iterations")
     p.add_argument("--elite-mean", action="store_true", help=ELITE_MEAN_HELP)
+    p.add_argument("--unit-pairs", action="store_true", help=UNIT_PAIRS_HELP + "; also for a model trained without")
     p.add_argument("--precision", choices=["fp32", "bf16"], help="learned model's dtype in rollouts (default fp32)")
     p.add_argument("--uncertainty-penalty", type=float, help="lambda: members' mean return - lambda x their spread")
     p.add_argument("--threads", type=int, help=THREADS_HELP)

@@ -49,6 +49,8 @@ class EvaluationConfig(JsonConfig):
             (``mbrl_gym.common.threads.default_threads``). Torch's threads are the process's
             (``configure_threads``; the CLI's ``--threads`` sets both).
         device: torch device of a learned model (``"cpu"``, ``"cuda"``; ``"auto"``: CUDA when present).
+        project_unit_pairs: a learned model keeps its predictions of the task's (cosine, sine) pairs on the unit
+            circle (``ModelConfig.unit_pairs``), also one trained without it. Recorded only where set.
     """
 
     task: str
@@ -59,6 +61,7 @@ class EvaluationConfig(JsonConfig):
     time_limit_s: float | None = None
     n_threads: int | None = None
     device: str = "cpu"
+    project_unit_pairs: bool = False
 
     def _validate(self) -> None:
         parse_task_name(self.task)  # ValueError naming an unknown task; kept as given, as saved folders record it
@@ -71,6 +74,15 @@ class EvaluationConfig(JsonConfig):
         self._require_positive_seconds("control_dt", "time_limit_s")
         if self.n_threads is not None and self.n_threads < 1:
             raise ValueError(f"EvaluationConfig.n_threads must be >= 1, got {self.n_threads}")
+        if self.project_unit_pairs and self.model == TRUE_MODEL:
+            raise ValueError("EvaluationConfig.project_unit_pairs constrains a learned model; the simulator needs none")
+
+    def to_dict(self) -> dict[str, Any]:
+        """The fields as a dict; ``project_unit_pairs`` only where set (it came later), so earlier folders resume."""
+        fields = super().to_dict()
+        if not fields["project_unit_pairs"]:
+            del fields["project_unit_pairs"]
+        return fields
 
 
 def evaluate(
@@ -143,7 +155,12 @@ def _learned_dynamics(config: EvaluationConfig, planner: PlannerConfig, task: st
 
     device = resolve_device(config.device, "EvaluationConfig.device")
     return LearnedDynamics.from_checkpoint(
-        config.model, task=task, device=str(device), seed=config.seed, precision=planner.precision
+        config.model,
+        task=task,
+        device=str(device),
+        seed=config.seed,
+        precision=planner.precision,
+        project_unit_pairs=config.project_unit_pairs,
     )
 
 

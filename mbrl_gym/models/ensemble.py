@@ -10,7 +10,7 @@ hinges (``ModelConfig.angle_dims``) enter the network as (cos, sin); the integra
 from __future__ import annotations
 
 import math
-from typing import cast
+from typing import Any, cast
 
 import torch
 from torch import nn
@@ -227,6 +227,13 @@ class DynamicsEnsemble(nn.Module):
             noise = torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
             mean = mean + std * noise
         return self.constrain(obs + self.dt * self.target_norm.denormalize(mean))
+
+    def with_config(self, **fields: Any) -> DynamicsEnsemble:
+        """A copy with the same weights (and device) under this config with ``fields`` replaced: those that do not
+        change the network's shapes, e.g. ``unit_pairs`` or ``position_limits`` for a model trained without them."""
+        model = DynamicsEnsemble(self.config.replace(**fields), self.obs_dim, self.action_dim)
+        model.load_state_dict(self.state_dict())
+        return model.to(self.angle_index.device).train(self.training)
 
     def constrain(self, obs: torch.Tensor, dim: int = -1) -> torch.Tensor:
         """``obs`` (entries along ``dim``) with each ``position_limits`` entry clipped to its range and each

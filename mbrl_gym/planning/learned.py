@@ -81,13 +81,20 @@ class LearnedDynamics(Dynamics):
 
     @classmethod
     def from_checkpoint(
-        cls, path: str | Path, task: str | None = None, device: str | None = None, **kwargs
+        cls,
+        path: str | Path,
+        task: str | None = None,
+        device: str | None = None,
+        project_unit_pairs: bool = False,
+        **kwargs,
     ) -> LearnedDynamics:
         """Load a trained model (``model.pt`` or its folder) with its task's reward and bounds.
 
         ``task`` defaults to the one the model was trained for; a different task is allowed
         (transfer between walker tasks) if its observation and action sizes match and it has a
-        batched reward (``ValueError`` otherwise).
+        batched reward (``ValueError`` otherwise). ``project_unit_pairs`` keeps the model's predictions of
+        the task's (cosine, sine) pairs on the unit circle (``ModelConfig.unit_pairs``), also for a model
+        trained without it.
         """
         resolved = resolve_device("cpu" if device is None else device)
         model, meta = load_model(path, resolved)
@@ -107,6 +114,8 @@ class LearnedDynamics(Dynamics):
                 f"action size {model.action_dim}); {spec.name} has observation size {spec.obs_dim} and action size "
                 f"{spec.action_dim}, so the model cannot plan there; train one on {spec.name}'s data"
             )
+        if project_unit_pairs:
+            model = model.with_config(unit_pairs=spec.require_unit_pairs("project_unit_pairs"))
         return cls(
             model,
             spec.reward,

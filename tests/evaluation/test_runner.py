@@ -116,6 +116,16 @@ def test_evaluate_with_a_learned_model_records_it_and_refuses_a_changed_one(tmp_
         evaluate(small(model=str(tmp_path / "model"), episodes=1), PLANNER, out_dir=out, progress=False)
 
 
+def test_evaluate_projects_unit_pairs_of_a_learned_model_where_asked(tmp_path):
+    _saved_cartpole_model(tmp_path / "model")
+    config = small(model=str(tmp_path / "model"), episodes=1, project_unit_pairs=True)
+    evaluate(config, PLANNER, out_dir=tmp_path / "run", progress=False)
+    assert json.loads((tmp_path / "run" / "config.json").read_text())["evaluation"]["project_unit_pairs"]
+    assert "project_unit_pairs" not in small().to_dict()  # earlier folders still resume
+    with pytest.raises(ValueError, match="constrains a learned model; the simulator needs none"):
+        small(project_unit_pairs=True)
+
+
 def test_a_folder_without_finished_episodes_may_be_reused_by_another_evaluation(tmp_path, monkeypatch):
     import mbrl_gym.evaluation.runner as runner_module
 

@@ -66,6 +66,28 @@ def test_from_checkpoint_checks_sizes_and_plans(tmp_path):
         dynamics.start_state(np.zeros(4, np.float32))
 
 
+def test_from_checkpoint_projects_the_tasks_unit_pairs_on_a_model_trained_without(tmp_path):
+    model = cartpole_model()
+    save_model(model, tmp_path / "model.pt", {"task": "cartpole-swingup"})
+    plain = LearnedDynamics.from_checkpoint(tmp_path)
+    paired = LearnedDynamics.from_checkpoint(tmp_path, project_unit_pairs=True)
+    assert plain.model.config.unit_pairs == () and paired.model.config.unit_pairs == ((1, 2),)
+    start = plain.start_state(np.array([0.0, -1.0, 0.0, 0.0, 0.0], np.float32))
+    actions = torch.rand(6, 30, 1) * 2 - 1
+    free, projected = plain.rollout(start, actions).observations, paired.rollout(start, actions).observations
+    assert (torch.hypot(free[..., 1], free[..., 2]) - 1).abs().max() > 1e-3  # the untrained pair drifts
+    torch.testing.assert_close(torch.hypot(projected[..., 1], projected[..., 2]), torch.ones(projected.shape[:-1]))
+    same = model.with_config(unit_pairs=((1, 2),))  # the same weights: the first step is the free one, scaled
+    first = free[:, :, 0].clone()
+    first[..., 1:3] /= torch.hypot(first[..., 1], first[..., 2])[..., None]
+    torch.testing.assert_close(projected[:, :, 0], first)
+    torch.testing.assert_close(same.head.weight, model.head.weight)
+    reacher = DynamicsEnsemble(ModelConfig(hidden_sizes=(16,), n_members=2, dt=0.02), 6, 2)
+    save_model(reacher, tmp_path / "reacher" / "model.pt", {"task": "reacher-hard"})
+    with pytest.raises(ValueError, match="reacher-hard observes no angle as a \\(cosine, sine\\) pair"):
+        LearnedDynamics.from_checkpoint(tmp_path / "reacher", project_unit_pairs=True)
+
+
 def test_plan_grid_averages_the_plan_over_action_substeps():
     grid = PlanGrid(horizon_s=0.08, point_dt=0.04, dynamics_dt=0.04, action_substeps=4)
     points = torch.tensor([[0.0], [4.0]])
