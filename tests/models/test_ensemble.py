@@ -279,15 +279,20 @@ def test_angle_dims_config_validation_and_record():
         DynamicsEnsemble(ModelConfig(angle_dims=(4,)), 4, 1)
 
 
-def limited_model(limits=((0, -0.5, 0.5), (2, 0.0, 1.0)), angle_dims=()):
-    """A 4-entry model whose rate head is scaled up, so unclipped predictions leave ``limits`` within a few steps."""
+def fast_model(**config_fields):
+    """A 4-entry model whose rate head is scaled up, so unconstrained predictions leave any range within a few
+    steps; ``config_fields`` set its constraints."""
     torch.manual_seed(0)
-    config = ModelConfig(hidden_sizes=(16, 16), position_limits=limits, angle_dims=angle_dims, dt=0.05)
-    model = DynamicsEnsemble(config, 4, 2)
+    model = DynamicsEnsemble(ModelConfig(hidden_sizes=(16, 16), dt=0.05, **config_fields), 4, 2)
     with torch.no_grad():
         model.head.weight.mul_(20)
         model.head.bias.add_(5)
     return model
+
+
+def limited_model(limits=((0, -0.5, 0.5), (2, 0.0, 1.0)), angle_dims=()):
+    """A fast model whose clipped entries are ``limits``."""
+    return fast_model(position_limits=limits, angle_dims=angle_dims)
 
 
 @pytest.mark.parametrize("threads, n_seq", [(2, 64), (1, 7)])
@@ -325,13 +330,8 @@ def test_position_limits_are_checked_against_the_model():
 
 
 def paired_model(pairs=((0, 2),)):
-    """A 4-entry model whose rate head is scaled up, so unprojected (cos, sin) predictions leave the circle fast."""
-    torch.manual_seed(0)
-    model = DynamicsEnsemble(ModelConfig(hidden_sizes=(16, 16), unit_pairs=pairs, dt=0.05), 4, 2)
-    with torch.no_grad():
-        model.head.weight.mul_(20)
-        model.head.bias.add_(5)
-    return model
+    """A fast model whose (cos, sin) pairs are ``pairs``."""
+    return fast_model(unit_pairs=pairs)
 
 
 @pytest.mark.parametrize("threads, n_seq", [(2, 64), (1, 7)])
