@@ -8,6 +8,7 @@ from mbrl_gym.envs.angles import UNLIMITED_ANGLES, angle_dims, cosine_sine_pairs
 from mbrl_gym.envs.layout import ObservationLayout
 from mbrl_gym.envs.task_spec import load_dm_env
 from mbrl_gym.models import model_preset
+from tests.envs.search import searched
 
 
 def raw_angle_entries(domain: str, task: str) -> tuple[ObservationLayout, tuple[int, ...]]:
@@ -68,15 +69,7 @@ def test_cosine_sine_pairs_of_cartpole_walker_and_acrobot():
 
 @pytest.mark.parametrize("task", ["cartpole-swingup", "walker-walk", "acrobot-swingup", "pendulum-swingup"])
 def test_found_pairs_stay_on_the_unit_circle_along_a_simulated_episode_and_the_state_is_restored(task):
-    domain, name = task.split("-")
-    env, _ = load_dm_env(domain, name, seed=1)
-    try:
-        env.reset()
-        layout = ObservationLayout.from_spec(env.observation_spec())
-        state = env.physics.get_state().copy()
-        pairs = cosine_sine_pairs(env, layout)
-        np.testing.assert_array_equal(env.physics.get_state(), state)
-        assert pairs
+    with searched(task, 1, cosine_sine_pairs) as (env, layout, pairs):
         spec, rng = env.action_spec(), np.random.default_rng(0)
         observations = []
         for _ in range(100):
@@ -86,5 +79,3 @@ def test_found_pairs_stay_on_the_unit_circle_along_a_simulated_episode_and_the_s
         for i, j in pairs:  # dm_control's own observations, not the poses the search tried
             np.testing.assert_allclose(obs[:, i] ** 2 + obs[:, j] ** 2, 1.0, atol=1e-9)
             assert obs[:, i].std() > 1e-3 and obs[:, j].std() > 1e-3
-    finally:
-        env.close()

@@ -1,12 +1,10 @@
 import math
 
-import numpy as np
 import pytest
 
 from mbrl_gym.envs import get_task_spec
-from mbrl_gym.envs.layout import ObservationLayout
 from mbrl_gym.envs.limits import position_limits
-from mbrl_gym.envs.task_spec import load_dm_env
+from tests.envs.search import searched
 
 
 def test_cartpole_cart_and_reacher_wrist_with_their_mjcf_ranges():
@@ -19,16 +17,9 @@ def test_cartpole_cart_and_reacher_wrist_with_their_mjcf_ranges():
 
 @pytest.mark.parametrize("task", ["cartpole-swingup", "finger-spin", "reacher-hard", "swimmer-swimmer6"])
 def test_each_found_entry_reads_its_joints_position_and_the_state_is_restored(task):
-    domain, name = task.split("-")
-    env, _ = load_dm_env(domain, name, seed=3)
-    try:
-        env.reset()
+    with searched(task, 3, position_limits) as (env, layout, found):
         physics = env.physics
-        layout = ObservationLayout.from_spec(env.observation_spec())
         state = physics.get_state().copy()
-        found = position_limits(env, layout)
-        np.testing.assert_array_equal(physics.get_state(), state)
-        assert found
         model = physics.model
         for index, low, high in found:
             # Some limited joint has this range, and putting it anywhere in it puts the entry there too.
@@ -47,5 +38,3 @@ def test_each_found_entry_reads_its_joints_position_and_the_state_is_restored(ta
                 base = layout.flatten(env.task.get_observation(physics))[index]
                 matches.append(math.isclose(observed - base, moved, abs_tol=1e-6))
             assert sum(matches) == 1, (task, index)
-    finally:
-        env.close()
