@@ -102,6 +102,13 @@ class DynamicsEnsemble(nn.Module):
     """
 
     angle_index: torch.Tensor  # ``config.angle_dims`` as a tensor (not saved: the config holds it)
+    # The constraints as tensors (not saved either): per-entry bounds, -inf / inf where unlimited, and the
+    # cosine and the sine index of every unit pair, so that each constraint is a fixed few ops however many
+    # entries it covers (the walker has 7 pairs).
+    lower_bounds: torch.Tensor
+    upper_bounds: torch.Tensor
+    cosine_index: torch.Tensor
+    sine_index: torch.Tensor
     obs_var: torch.Tensor  # buffers: the data's per-dimension variance and its covariance's Cholesky factor
     obs_chol: torch.Tensor
 
@@ -128,6 +135,14 @@ class DynamicsEnsemble(nn.Module):
             raise ValueError(
                 f"ModelConfig.unit_pairs {config.unit_pairs} indexes past the observation's {obs_dim} entries"
             )
+        lower, upper = torch.full((obs_dim,), -math.inf), torch.full((obs_dim,), math.inf)
+        for index, low, high in self.position_limits:
+            lower[index], upper[index] = low, high
+        self.register_buffer("lower_bounds", lower, persistent=False)
+        self.register_buffer("upper_bounds", upper, persistent=False)
+        cosines, sines = [i for i, _ in self.unit_pairs], [j for _, j in self.unit_pairs]
+        self.register_buffer("cosine_index", torch.tensor(cosines, dtype=torch.long), persistent=False)
+        self.register_buffer("sine_index", torch.tensor(sines, dtype=torch.long), persistent=False)
         self.obs_norm = Standardizer(self.n_features)  # over features(obs)
         self.action_norm = Standardizer(action_dim)
         self.target_norm = Standardizer(obs_dim)
@@ -239,15 +254,15 @@ class DynamicsEnsemble(nn.Module):
         """``obs`` (entries along ``dim``) with each ``position_limits`` entry clipped to its range and each
         ``unit_pairs`` pair scaled onto the unit circle; ``obs`` itself where there are neither. Out of place, so
         gradients flow through."""
-        if not self.position_limits and not self.unit_pairs:
-            return obs
-        entries = list(obs.unbind(dim))
-        for index, low, high in self.position_limits:
-            entries[index] = entries[index].clamp(low, high)
-        for i, j in self.unit_pairs:
-            norm = torch.hypot(entries[i], entries[j]).clamp_min(_MIN_NORM)
-            entries[i], entries[j] = entries[i] / norm, entries[j] / norm
-        return torch.stack(entries, dim)
+        if self.position_limits:
+            shape = [1] * obs.dim()
+            shape[dim] = self.obs_dim  # the bounds along ``dim``, broadcast over the rest
+            obs = obs.clamp(self.lower_bounds.view(shape), self.upper_bounds.view(shape))
+        if self.unit_pairs:
+            cosine, sine = obs.index_select(dim, self.cosine_index), obs.index_select(dim, self.sine_index)
+            norm = torch.hypot(cosine, sine).clamp_min(_MIN_NORM)
+            obs = obs.index_copy(dim, self.cosine_index, cosine / norm).index_copy(dim, self.sine_index, sine / norm)
+        return obs
 
     def rollout(
         self,
@@ -362,12 +377,13 @@ class DynamicsEnsemble(nn.Module):
                 x_t = torch.add(delta, state, out=out[t]).add_(head_b)
             else:
                 x_t = torch.bmm(head_w, h.transpose(1, 2), out=out[t]).add_(state).add_(head_b)
-            for index, low, high in self.position_limits:
-                x_t[:, index].clamp_(low, high)
-            for i, j in self.unit_pairs:
-                norm = torch.hypot(x_t[:, i], x_t[:, j]).clamp_min_(_MIN_NORM)
-                x_t[:, i].div_(norm)
-                x_t[:, j].div_(norm)
+            if self.position_limits:
+                torch.clamp(x_t, self.lower_bounds[:, None], self.upper_bounds[:, None], out=x_t)
+            if self.unit_pairs:
+                cosine, sine = x_t.index_select(1, self.cosine_index), x_t.index_select(1, self.sine_index)
+                norm = torch.hypot(cosine, sine).clamp_min_(_MIN_NORM)
+                x_t.index_copy_(1, self.cosine_index, cosine.div_(norm))
+                x_t.index_copy_(1, self.sine_index, sine.div_(norm))
             state = x_t
             inputs[:, :n_features] = self.features(x_t, dim=1)
         # [T, E * s, O, B / s] -> [E, B, T, O]

@@ -334,24 +334,39 @@ def paired_model(pairs=((0, 2),)):
     return fast_model(unit_pairs=pairs)
 
 
-@pytest.mark.parametrize("threads, n_seq", [(2, 64), (1, 7)])
-def test_predicted_cosine_sine_pairs_stay_on_the_unit_circle_and_the_rest_is_unchanged(threads, n_seq):
-    model = paired_model()
-    angle = torch.rand(n_seq) * 6.28
-    obs0 = torch.stack([angle.cos(), torch.rand(n_seq), angle.sin(), torch.rand(n_seq)], -1)
+@pytest.mark.parametrize("threads, n_seq, pairs", [(2, 64, ((0, 2),)), (1, 7, ((0, 2),)), (2, 64, ((3, 0), (1, 2)))])
+def test_predicted_cosine_sine_pairs_stay_on_the_unit_circle_and_the_rest_is_unchanged(threads, n_seq, pairs):
+    model = paired_model(pairs)
+    obs0 = torch.rand(n_seq, 4)
+    for i, j in pairs:
+        angle = torch.rand(n_seq) * 6.28
+        obs0[:, i], obs0[:, j] = angle.cos(), angle.sin()
     actions = torch.randn(n_seq, 8, 2)
     free = DynamicsEnsemble(model.config.replace(unit_pairs=()), 4, 2)
     free.load_state_dict(model.state_dict())
     with torch.inference_mode():
         projected, unprojected = model.rollout(obs0, actions), free.rollout(obs0, actions)
-    # Without the projection the pair leaves the circle (the test can fail); with it every step is on it.
-    assert (torch.hypot(unprojected[..., 0], unprojected[..., 2]) - 1).abs().max() > 0.5
-    torch.testing.assert_close(torch.hypot(projected[..., 0], projected[..., 2]), torch.ones(projected.shape[:-1]))
-    # The first step is the unprojected one scaled onto the circle: its direction and the other entries kept.
     first = unprojected[:, :, 0].clone()
-    first[..., [0, 2]] /= torch.hypot(first[..., 0], first[..., 2])[..., None]
+    for i, j in pairs:
+        # Without the projection each pair leaves the circle (the test can fail); with it every step is on it.
+        assert (torch.hypot(unprojected[..., i], unprojected[..., j]) - 1).abs().max() > 0.5
+        torch.testing.assert_close(torch.hypot(projected[..., i], projected[..., j]), torch.ones(projected.shape[:-1]))
+        first[..., [i, j]] /= torch.hypot(first[..., i], first[..., j])[..., None]
+    # The first step is the unprojected one scaled onto the circle: its direction and the other entries kept.
     torch.testing.assert_close(projected[:, :, 0], first)
     assert_fused_rollout_equals_stepping(model, obs0, actions, threads)
+
+
+def test_constraints_pass_gradients_to_the_unconstrained_prediction():
+    # The multi-step loss trains through the clip and the projection: inside its range a clipped entry and a
+    # projected pair carry the gradient of the network's prediction, a clipped-away entry none.
+    model = fast_model(position_limits=((1, -1.0, 1.0), (3, -1.0, 1.0)), unit_pairs=((0, 2),))
+    raw = torch.tensor([[0.6, 0.5, 0.8, 3.0]], requires_grad=True)
+    constrained = model.constrain(raw)
+    torch.testing.assert_close(constrained.detach(), torch.tensor([[0.6, 0.5, 0.8, 1.0]]))
+    (gradient,) = torch.autograd.grad(constrained.sum(), raw)
+    # d/dx of (x + y) / hypot(x, y) at (0.6, 0.8): y * (y - x) / r^3 = 0.16, x * (x - y) / r^3 = -0.12.
+    torch.testing.assert_close(gradient, torch.tensor([[0.16, 1.0, -0.12, 0.0]]))
 
 
 def test_unit_pairs_are_checked_and_saved(tmp_path):
