@@ -192,7 +192,8 @@ class Trainer:
     def fit(
         self, out_dir: str | Path | None = None, meta: dict[str, Any] | None = None, progress: bool = True
     ) -> FitResult:
-        """Train to ``training.n_updates`` (resuming a killed run in ``out_dir``); the best model.
+        """Train to ``training.n_updates`` (resuming a killed run in ``out_dir``, or taking a finished one
+        further where only ``n_updates`` grew); the best model.
 
         Args:
             out_dir: where checkpoints and logs go; None keeps everything in memory.
@@ -320,6 +321,9 @@ class Trainer:
         saved = comparable(state["configs"], ())
         if isinstance(saved.get("training"), dict):
             saved["training"] = {**_ADDED_FIELDS, **saved["training"]}
+            if self._horizons_keep_with_more_updates():
+                # A run given more (or fewer) updates is the same run taken further: it continues from its state.
+                saved["training"]["n_updates"] = self.training.n_updates
         changed = config_differences(saved, comparable(self.configs, ()))
         if changed:
             raise ValueError(
@@ -338,6 +342,16 @@ class Trainer:
         if self.update > 0 and (out / BEST_FILE).exists():  # the best so far is on disk
             remedy = f"delete it and {STATE_FILE} to start this training over"
             self.best_state = load_model(out / BEST_FILE, self.device, remedy=remedy)[0].state_dict()
+
+    def _horizons_keep_with_more_updates(self) -> bool:
+        """Whether the multi-step horizon of every update so far stays the same with another ``n_updates``: a
+        linear schedule spread over ``n_updates`` (no ``schedule_steps``) would have used other horizons."""
+        training = self.training
+        return (
+            training.horizon_schedule == "constant"
+            or training.multi_step_horizon == 1
+            or training.schedule_steps is not None
+        )
 
     # -- bookkeeping -----------------------------------------------------------------------------
 

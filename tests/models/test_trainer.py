@@ -119,6 +119,24 @@ def test_killed_training_resumes_to_the_same_result(data, tmp_path, monkeypatch)
     assert "(training.learning_rate: 0.003 -> 0.0001); use a new folder" in str(error.value)
 
 
+def test_a_finished_run_given_more_updates_continues_to_the_longer_runs_result(data, tmp_path):
+    train, test = data
+    longer = train_model(train, test, MODEL, training(), out_dir=tmp_path / "a", progress=False)
+    n_updates = training().n_updates
+    short = training(n_updates=n_updates // 3 * 2)
+    train_model(train, test, MODEL, short, out_dir=tmp_path / "b", progress=False)
+    extended = train_model(train, test, MODEL, training(), out_dir=tmp_path / "b", progress=False)
+    assert [h["update"] for h in extended.history] == [h["update"] for h in longer.history]
+    for name, value in longer.model.state_dict().items():
+        torch.testing.assert_close(extended.model.state_dict()[name], value)
+    # A horizon spread over n_updates would have given the first updates other horizons: not the same run.
+    linear = training(multi_step_horizon=3, horizon_schedule="linear", n_updates=n_updates // 3 * 2)
+    train_model(train, test, MODEL, linear, out_dir=tmp_path / "c", progress=False)
+    with pytest.raises(ValueError, match="another configuration") as error:
+        train_model(train, test, MODEL, linear.replace(n_updates=n_updates), out_dir=tmp_path / "c", progress=False)
+    assert "training.n_updates" in str(error.value)
+
+
 def test_nan_loss_stops_with_a_clear_error_and_keeps_the_last_good_model(data, tmp_path, monkeypatch):
     train, test = data
     calls = {"n": 0}
