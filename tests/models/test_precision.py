@@ -54,9 +54,9 @@ def test_a_resumed_auto_run_keeps_the_precision_it_started_with(data, tmp_path, 
     wide = MODEL.replace(hidden_sizes=(256,))
     Trainer(train, test, wide, training(precision="auto", n_updates=10)).fit(tmp_path / "m", progress=False)
     monkeypatch.setattr(precision_module, "native_bf16", lambda device: False)
-    resumed = Trainer(train, test, wide, training(precision="auto", n_updates=20))
+    resumed = Trainer(train, test, wide, training(precision="auto", n_updates=10, learning_rate=1e-4))
     assert resumed.precision == "fp32"  # what this machine would pick afresh
-    with pytest.raises(ValueError, match="n_updates"):  # the guard still names real changes
+    with pytest.raises(ValueError, match="learning_rate"):  # the guard still names real changes
         resumed.fit(tmp_path / "m", progress=False)
     same = Trainer(train, test, wide, training(precision="auto", n_updates=10))
     same.fit(tmp_path / "m", progress=False)
