@@ -322,7 +322,8 @@ class Trainer:
         if isinstance(saved.get("training"), dict):
             saved["training"] = {**_ADDED_FIELDS, **saved["training"]}
             if self._horizons_keep_with_more_updates():
-                # A run given more (or fewer) updates is the same run taken further: it continues from its state.
+                # The same run with another length: more updates continue from its state; fewer than it has
+                # done train nothing and return its best so far.
                 saved["training"]["n_updates"] = self.training.n_updates
         changed = config_differences(saved, comparable(self.configs, ()))
         if changed:
