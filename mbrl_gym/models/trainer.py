@@ -193,7 +193,8 @@ class Trainer:
         self, out_dir: str | Path | None = None, meta: dict[str, Any] | None = None, progress: bool = True
     ) -> FitResult:
         """Train to ``training.n_updates`` (resuming a killed run in ``out_dir``, or taking a finished one
-        further where only ``n_updates`` grew); the best model.
+        further where only ``n_updates`` grew: the same final weights as one run of that length; a last
+        validation off the ``eval_every`` grid stays in the history); the best model.
 
         Args:
             out_dir: where checkpoints and logs go; None keeps everything in memory.
