@@ -403,6 +403,53 @@ def _cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_rank_plans(args: argparse.Namespace) -> int:
+    from mbrl_gym.common.io import atomic_write_text
+    from mbrl_gym.data import load_episodes
+    from mbrl_gym.evaluation.ranking import rank_plans
+    from mbrl_gym.planning import LearnedDynamics, planner_preset
+
+    _check_device(args.device)
+    _threads(args)
+    dynamics = LearnedDynamics.from_checkpoint(
+        args.model, task=args.task, device=args.device, project_unit_pairs=args.unit_pairs
+    )
+    assert dynamics.task is not None  # from_checkpoint names the task or refuses
+    config = planner_preset(dynamics.task, **_planner_overrides(args))
+    dynamics.precision = config.precision
+    data = load_episodes(args.dataset)
+    if args.snapshots:
+        data = data.filter(snapshots=args.snapshots)
+    if args.split != "all":
+        train, test = data.split()
+        data = test if args.split == "test" else train
+    report = rank_plans(dynamics, data, config, n_states=args.states, seed=args.seed, n_threads=args.threads)
+    s = report.summary
+    print(
+        f"{dynamics.task}, {s['n_states']} {args.split} states, {config.n_particles} candidates each: "
+        f"rank correlation {s['spearman']['median']:.3f} [p20 {s['spearman']['p20']:.3f}, p80 "
+        f"{s['spearman']['p80']:.3f}], regret {s['regret']['median']:.3f} (median; 0: the best candidate, 1: a "
+        f"random one)"
+    )
+    print(
+        f"reward per step of the model's pick {s['true_picked']['mean']:.3f} (it promised "
+        f"{s['predicted_picked']['mean']:.3f}); best candidate {s['true_best']['mean']:.3f}, all candidates "
+        f"{s['true_mean']['mean']:.3f} (means over states)"
+    )
+    if args.out:
+        record = {
+            "model": args.model,
+            "dataset": args.dataset,
+            "split": args.split,
+            "snapshots": args.snapshots,
+            "planner": config.to_dict(),
+            **report.to_dict(),
+        }
+        atomic_write_text(args.out, json.dumps(record, indent=2) + "\n")
+        print(f"per-state results in {args.out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="mbrl-gym", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -482,6 +529,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, help=THREADS_HELP)
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_train_model)
+
+    p = sub.add_parser(
+        "rank-plans", help="does a model rank the planner's candidate plans as the simulator does, at dataset states"
+    )
+    p.add_argument("--model", required=True, help="a trained model.pt or its run folder")
+    p.add_argument("--dataset", required=True, help="a collect output folder (it stores the simulator states)")
+    p.add_argument("--task", help="the task whose reward to rank by (default: the model's)")
+    p.add_argument("--split", choices=["test", "train", "all"], default="test", help="the dataset's episodes used")
+    p.add_argument("--snapshots", type=int, nargs="+", help="only these snapshots' episodes")
+    p.add_argument("--states", type=int, default=50, help="dataset states checked")
+    p.add_argument("--seed", type=int, default=0, help="seeds the states drawn and the candidates")
+    p.add_argument("--n-particles", type=int, help="override the preset's particles (candidates per state)")
+    p.add_argument("--unit-pairs", action="store_true", help=UNIT_PAIRS_HELP + "; also for a model trained without")
+    p.add_argument("--precision", choices=["fp32", "bf16"], help="learned model's dtype in rollouts (default fp32)")
+    p.add_argument("--uncertainty-penalty", type=float, help="lambda: members' mean return - lambda x their spread")
+    p.add_argument("--device", default="cpu", help="torch device of the model: cpu, cuda, cuda:N or auto")
+    p.add_argument("--out", help="write the summary and per-state results to this JSON file")
+    p.add_argument("--threads", type=int, help=THREADS_HELP)
+    p.set_defaults(func=_cmd_rank_plans)
 
     p = sub.add_parser(
         "demo", help="the whole pipeline on a small default: dataset, model, planning with it and the true model"

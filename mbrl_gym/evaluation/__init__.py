@@ -1,6 +1,17 @@
-"""Evaluation: episodes -> normalised scores, percentiles, reward discrepancy, plots."""
+"""Evaluation: episodes -> normalised scores, percentiles, reward discrepancy, plots; a model's ranking of plans."""
 
 from mbrl_gym.evaluation.episodes import EpisodeResult, run_episode, summarize
+from mbrl_gym.evaluation.ranking import PlanRanking, StateRanking, rank_plans
 from mbrl_gym.evaluation.runner import EvaluationConfig, evaluate, finished_episodes
 
-__all__ = ["EpisodeResult", "EvaluationConfig", "evaluate", "finished_episodes", "run_episode", "summarize"]
+__all__ = [
+    "EpisodeResult",
+    "EvaluationConfig",
+    "PlanRanking",
+    "StateRanking",
+    "evaluate",
+    "finished_episodes",
+    "rank_plans",
+    "run_episode",
+    "summarize",
+]

@@ -140,12 +140,8 @@ class CEMPlanner:
         elite_rewards = None
         n_valid = n_evaluated = 0
         for _ in range(cfg.n_iterations):
-            noise = colored_noise(cfg.noise_beta, cfg.n_particles, self.grid.n_points, mean.shape[1], self.generator)
-            points = mean + std * noise
-            if cfg.keep_mean:
-                points[0] = mean
-            points = torch.maximum(torch.minimum(points, self.high), self.low)
-            returns, rewards, valid = self._evaluate(start, points)
+            points = self.sample(mean, std)
+            returns, rewards, valid = self.score(start, points)
             n_valid += int(valid.sum())
             n_evaluated += len(valid)
             if not valid.any():
@@ -172,8 +168,26 @@ class CEMPlanner:
             return rewards.sum(-1)
         return (rewards * self.step_discounts.to(rewards.device)).sum(-1)
 
-    def _evaluate(self, start: Any, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Returns ``[N]`` (invalid: -inf), member-averaged rewards ``[N, T]`` and validity ``[N]``."""
+    def sample(self, mean: torch.Tensor, std: torch.Tensor | None = None) -> torch.Tensor:
+        """``n_particles`` candidate plans ``[N, K, A]`` around ``mean`` [K, A]: colored noise of ``std`` [K, A]
+        (default ``noise_std`` of the action half-range), the mean itself first where ``keep_mean``, all
+        clipped to the action bounds. Draws from the planner's generator."""
+        cfg = self.config
+        if std is None:
+            std = torch.full_like(mean, cfg.noise_std) * self.noise_scale
+        noise = colored_noise(cfg.noise_beta, cfg.n_particles, self.grid.n_points, mean.shape[1], self.generator)
+        points = mean + std * noise
+        if cfg.keep_mean:
+            points[0] = mean
+        return torch.maximum(torch.minimum(points, self.high), self.low)
+
+    def score(self, start: Any, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Score plans ``points`` [N, K, A] from ``start`` as the planner ranks them.
+
+        Returns each plan's return ``[N]`` (the member-averaged discounted sum, plus the terminal value,
+        less the uncertainty penalty; -inf where the rollout diverged), the member-averaged rewards
+        ``[N, T]`` and validity ``[N]``.
+        """
         actions = self.grid.actions(points)
         with torch.inference_mode():
             rollout = self.dynamics.rollout(start, actions)

@@ -107,3 +107,20 @@ def test_clip_position_limits_gives_the_model_the_tasks_limits(dataset, tmp_path
     model, _ = load_model(tmp_path / "m")
     assert model.config.position_limits == ((0, -1.8, 1.8),)  # the cart's slider
     assert model.config.unit_pairs == ((1, 2),)  # the pole's (cos, sin)
+
+
+def test_rank_plans_command_ranks_a_trained_model_on_the_collected_states(dataset, tmp_path, capsys):
+    import json
+
+    train_from_dataset(
+        dataset, out_dir=tmp_path / "m", model_overrides=SMALL_MODEL, training_overrides=SMALL_TRAINING, progress=False
+    )
+    out = tmp_path / "rank.json"
+    args = ["rank-plans", "--model", str(tmp_path / "m"), "--dataset", str(dataset), "--split", "all"]
+    assert main([*args, "--states", "3", "--n-particles", "8", "--threads", "1", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "rank correlation" in printed and "regret" in printed
+    record = json.loads(out.read_text())
+    assert record["summary"]["n_states"] == 3 and len(record["states"]) == 3
+    assert record["planner"]["n_particles"] == 8
+    assert all(-1 <= s["spearman"] <= 1 for s in record["states"] if s["spearman"] == s["spearman"])

@@ -1,0 +1,220 @@
+"""Does a model rank the planner's candidate plans as the simulator does?
+
+A planner only needs its model to order plans correctly: argmax MPC executes the plan the model
+scores highest, so a model with a small open-loop error can still plan badly when its small errors
+reorder the candidates, and the paper finds MSE a poor predictor of reward. This check asks the
+planner's own question at states of a dataset: the planner's candidates are scored by the model
+(as the planner scores them) and by the simulator restored to the recorded state (the return the
+plan really earns over the horizon), and the two orderings are compared. It costs seconds per state
+where an evaluation episode costs minutes.
+
+::
+
+    from mbrl_gym.data import load_episodes
+    from mbrl_gym.evaluation.ranking import rank_plans
+    from mbrl_gym.planning import LearnedDynamics, planner_preset
+
+    model = LearnedDynamics.from_checkpoint("runs/models/walker-walk-det")
+    report = rank_plans(model, load_episodes("runs/collect/walker-walk-sac-seed0").split()[1],
+                        planner_preset("walker-walk"), n_states=50)
+    print(report.summary["spearman"]["median"], report.summary["regret"]["median"])
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from mbrl_gym.data.loader import EpisodeDataset
+from mbrl_gym.envs.dmc_env import make_dmc_env
+from mbrl_gym.envs.task_spec import parse_task_name
+from mbrl_gym.planning.cem import CEMPlanner
+from mbrl_gym.planning.config import PlannerConfig
+from mbrl_gym.planning.dynamics import Dynamics
+from mbrl_gym.planning.simulator import SimulatorDynamics
+
+
+@dataclass(frozen=True)
+class StateRanking:
+    """How the model ranked the candidates at one dataset state.
+
+    Attributes:
+        episode, step: where the state is in the dataset (episode id, step index).
+        spearman: rank correlation of the model's and the simulator's scores of the candidates (1: same
+            order; NaN where either gives all candidates the same score).
+        regret: ``(best - picked) / (best - mean)`` of the simulator's returns, where picked is the plan the
+            model scores highest: 0 when the model picks the best candidate, 1 when its pick is worth a random
+            one, above 1 when worse (NaN where all candidates earn the same).
+        true_best, true_picked, true_mean: the simulator's mean reward per control step of the best
+            candidate, of the model's pick and over all candidates.
+        predicted_picked: the model's mean predicted reward per model step of its pick (its promise).
+    """
+
+    episode: int
+    step: int
+    spearman: float
+    regret: float
+    true_best: float
+    true_picked: float
+    true_mean: float
+    predicted_picked: float
+
+
+@dataclass(frozen=True)
+class PlanRanking:
+    """``rank_plans``' result: one ``StateRanking`` per state and their summary.
+
+    ``summary`` holds, for each field of ``StateRanking`` but the indices, its ``median``, ``mean`` and
+    ``p20`` / ``p80`` over the states where it is defined, and ``n_states``.
+    """
+
+    states: list[StateRanking]
+    summary: dict[str, Any]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"summary": self.summary, "states": [asdict(s) for s in self.states]}
+
+
+def spearman(a: np.ndarray, b: np.ndarray) -> float:
+    """Spearman's rank correlation of two score vectors, tied scores sharing their mean rank; NaN where
+    either is constant."""
+    ra, rb = _ranks(np.asarray(a, dtype=np.float64)), _ranks(np.asarray(b, dtype=np.float64))
+    ra, rb = ra - ra.mean(), rb - rb.mean()
+    denominator = np.sqrt((ra**2).sum() * (rb**2).sum())
+    return float((ra * rb).sum() / denominator) if denominator > 0 else float("nan")
+
+
+def _ranks(x: np.ndarray) -> np.ndarray:
+    values, inverse, counts = np.unique(x, return_inverse=True, return_counts=True)
+    first = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    return (first + (counts - 1) / 2)[inverse]
+
+
+def rank_plans(
+    dynamics: Dynamics,
+    dataset: EpisodeDataset,
+    config: PlannerConfig,
+    n_states: int = 50,
+    seed: int = 0,
+    task: str | None = None,
+    n_threads: int | None = None,
+) -> PlanRanking:
+    """Compare a model's ranking of the planner's candidate plans with the simulator's, at dataset states.
+
+    At each of ``n_states`` states drawn uniformly from the dataset's steps, the planner built on
+    ``dynamics`` with ``config`` samples its first iteration's ``n_particles`` candidates around the middle
+    of the action bounds (as at an episode's first replan). The model scores them as the planner does
+    (``CEMPlanner.score``: member mean, discount, uncertainty penalty); the simulator, restored to the
+    recorded state, steps each plan at the data's control step and sums the task's reward over the
+    horizon. Both see the same control points, each through its own step's interpolation.
+
+    Args:
+        dynamics: the model to check (not bound to an environment: a learned model).
+        dataset: episodes that store the simulator state (``Episode.states``; ``mbrl-gym collect``
+            records it), e.g. a held-out split.
+        config: the planner's settings (Table 1's: ``planner_preset(task)``).
+        n_states: states to check.
+        seed: seeds the draw of states and the planner's samples.
+        task: the task whose simulator and reward to use; default the model's, else the dataset's.
+        n_threads: MuJoCo threads of the simulator's rollouts (default the thread policy).
+
+    Raises:
+        ValueError: a bound (simulator) dynamics, an empty dataset or one without states, a dataset of
+            another domain, or sizes that differ.
+    """
+    if dynamics.bound_to_env:
+        raise ValueError(
+            f"rank_plans checks a model against the simulator; {type(dynamics).__name__} is the simulator itself"
+        )
+    if isinstance(n_states, bool) or not isinstance(n_states, int) or n_states < 1:
+        raise ValueError(f"n_states must be a positive number of states, got {n_states!r}")
+    episodes = [ep for ep in dataset if len(ep) > 0]
+    if not episodes:
+        raise ValueError("the dataset has no steps to start plans from")
+    if any(ep.states is None for ep in episodes):
+        raise ValueError(
+            "the dataset stores no simulator states (Episode.states, infos['state']), so plans cannot be replayed "
+            "in the simulator from its steps; datasets from `mbrl-gym collect` record them"
+        )
+    name = task or getattr(dynamics, "task", None) or dataset.info.task
+    if name is None:
+        raise ValueError("neither the model nor the dataset says which task it is; give task=")
+    if dataset.info.task is not None and parse_task_name(dataset.info.task)[0] != parse_task_name(name)[0]:
+        raise ValueError(
+            f"the dataset was recorded on {dataset.info.task}, whose states are not {name}'s; rank on a dataset "
+            f"of {parse_task_name(name)[0]} (the walker tasks share their states)"
+        )
+    control_dt = dataset.info.control_dt
+    env = make_dmc_env(name, control_timestep=control_dt)
+    try:
+        spec = env.spec_task
+        if (spec.obs_dim, spec.action_dim) != (dynamics.obs_dim, dynamics.action_dim):
+            raise ValueError(
+                f"the model takes {dynamics.obs_dim} observations and {dynamics.action_dim} actions; {spec.name} has "
+                f"{spec.obs_dim} and {spec.action_dim}"
+            )
+        if (dataset.info.obs_dim, dataset.info.action_dim) != (spec.obs_dim, spec.action_dim):
+            raise ValueError(
+                f"the dataset has {dataset.info.obs_dim} observations and {dataset.info.action_dim} actions; "
+                f"{spec.name} has {spec.obs_dim} and {spec.action_dim}"
+            )
+        env.reset(seed=seed)
+        simulator = SimulatorDynamics(env, n_threads=n_threads)
+        model_planner = CEMPlanner(dynamics, config, seed=seed)
+        true_planner = CEMPlanner(simulator, config.replace(precision="fp32", uncertainty_penalty=0.0), seed=seed)
+        lengths = np.array([len(ep) for ep in episodes])
+        rng = np.random.default_rng(seed)
+        flat = rng.choice(int(lengths.sum()), size=n_states, replace=n_states > lengths.sum())
+        bounds = np.cumsum(lengths)
+        rows = []
+        for index in flat:
+            which = int(np.searchsorted(bounds, index, side="right"))
+            step = int(index - (bounds[which] - lengths[which]))
+            rows.append(_rank_at(episodes[which], step, env, simulator, dynamics, model_planner, true_planner))
+    finally:
+        env.close()
+    return PlanRanking(rows, _summarize(rows))
+
+
+def _rank_at(episode, step, env, simulator, dynamics, model_planner, true_planner) -> StateRanking:  # noqa: ANN001
+    env.set_state(episode.states[step])
+    # The model starts from the observation the planner saw; the simulator from the state behind it
+    # (a restored state's touch sensors can differ from the recorded ones, which came out of a step).
+    observation = episode.observations[step]
+    points = model_planner.sample(model_planner.initial_points())
+    with torch.inference_mode():
+        predicted, predicted_rewards, valid = model_planner.score(dynamics.start_state(observation), points)
+        true, true_rewards, true_valid = true_planner.score(simulator.start_state(None), points)
+    keep = (valid & true_valid).numpy()
+    predicted, true = predicted.double().numpy(), true.double().numpy()
+    true_per_step = true_rewards.double().mean(1).numpy()
+    rho = spearman(predicted[keep], true[keep]) if keep.sum() > 1 else float("nan")
+    picked = int(np.argmax(np.where(keep, predicted, -np.inf)))
+    best, mean = true_per_step[keep].max(), true_per_step[keep].mean()
+    regret = (best - true_per_step[picked]) / (best - mean) if best > mean else float("nan")
+    return StateRanking(
+        episode=int(episode.id if episode.id is not None else -1),
+        step=step,
+        spearman=rho,
+        regret=float(regret),
+        true_best=float(best),
+        true_picked=float(true_per_step[picked]),
+        true_mean=float(mean),
+        predicted_picked=float(predicted_rewards[picked].double().mean()),
+    )
+
+
+def _summarize(rows: list[StateRanking]) -> dict[str, Any]:
+    summary: dict[str, Any] = {"n_states": len(rows)}
+    for name in ("spearman", "regret", "true_best", "true_picked", "true_mean", "predicted_picked"):
+        values = np.array([getattr(r, name) for r in rows], dtype=np.float64)
+        values = values[np.isfinite(values)]
+        if len(values) == 0:
+            summary[name] = {"median": float("nan"), "mean": float("nan"), "p20": float("nan"), "p80": float("nan")}
+            continue
+        p20, median, p80 = np.percentile(values, [20, 50, 80])
+        summary[name] = {"median": float(median), "mean": float(values.mean()), "p20": float(p20), "p80": float(p80)}
+    return summary

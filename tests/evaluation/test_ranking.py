@@ -1,0 +1,129 @@
+import numpy as np
+import pytest
+import torch
+
+from mbrl_gym.data.episode import Episode
+from mbrl_gym.data.loader import DatasetInfo, EpisodeDataset
+from mbrl_gym.envs import make_dmc_env
+from mbrl_gym.evaluation.ranking import rank_plans, spearman
+from mbrl_gym.planning import planner_preset
+from mbrl_gym.planning.dynamics import Dynamics, Rollout
+from mbrl_gym.planning.simulator import SimulatorDynamics
+
+TASK = "cartpole-swingup"
+CONFIG = planner_preset(TASK, n_particles=24, horizon_s=0.2, point_dt=0.05)
+
+
+def random_dataset(task=TASK, n_episodes=2, steps=30, with_states=True, dt=0.01) -> EpisodeDataset:
+    """Random-action episodes at ``dt`` with the simulator state of every observation."""
+    env = make_dmc_env(task, control_timestep=dt)
+    rng = np.random.default_rng(0)
+    episodes = []
+    for i in range(n_episodes):
+        obs, _ = env.reset(seed=i)
+        observations, states, actions, rewards = [obs], [env.get_state()], [], []
+        for _ in range(steps):
+            action = rng.uniform(-1, 1, env.action_space.shape).astype(np.float32)
+            obs, reward, *_ = env.step(action)
+            observations.append(obs), states.append(env.get_state()), actions.append(action), rewards.append(reward)
+        episodes.append(
+            Episode(
+                np.array(observations),
+                np.array(actions),
+                np.array(rewards),
+                np.zeros(steps, bool),
+                np.zeros(steps, bool),
+                infos={"state": np.array(states)} if with_states else {},
+                id=i,
+            )
+        )
+    spec = env.spec_task
+    env.close()
+    info = DatasetInfo("test/random-v0", None, task, None, spec.obs_dim, spec.action_dim, dt, spec.physics_dt)
+    return EpisodeDataset(episodes, info)
+
+
+class ReplayedSimulator(Dynamics):
+    """A 'model' that is the simulator itself, found from the observation (the dataset's states by
+    observation), optionally with its rewards negated: the orderings rank_plans must recover exactly."""
+
+    def __init__(self, dataset: EpisodeDataset, sign: float = 1.0):
+        self.env = make_dmc_env(dataset.info.task, control_timestep=dataset.info.control_dt)
+        self.env.reset(seed=0)
+        self.simulator = SimulatorDynamics(self.env, n_threads=1)
+        self.states = {ep.observations[t].tobytes(): ep.states[t] for ep in dataset for t in range(len(ep))}
+        self.sign = sign
+        self.task = dataset.info.task
+        self.dt, self.reward = self.simulator.dt, self.simulator.reward
+        self.obs_dim, self.action_dim = self.simulator.obs_dim, self.simulator.action_dim
+        self.action_low, self.action_high = self.simulator.action_low, self.simulator.action_high
+
+    def start_state(self, observation):
+        return self.states[np.asarray(observation, np.float32).tobytes()]
+
+    def rollout(self, start, actions):
+        self.env.set_state(start)
+        truth = self.simulator.rollout(self.env.get_state(), actions)
+        return Rollout(truth.observations, self.sign * truth.rewards, truth.valid)
+
+
+def test_spearman_closed_form():
+    assert spearman(np.array([1.0, 2, 3]), np.array([10.0, 20, 30])) == pytest.approx(1.0)
+    assert spearman(np.array([1.0, 2, 3]), np.array([3.0, 2, 1])) == pytest.approx(-1.0)
+    # Tied scores share their mean rank: ranks (0.5, 0.5, 2) against (0, 1, 2) give 1.5 / sqrt(1.5 * 2).
+    assert spearman(np.array([1.0, 1, 2]), np.array([1.0, 2, 3])) == pytest.approx(1.5 / np.sqrt(3.0))
+    assert np.isnan(spearman(np.array([1.0, 1, 1]), np.array([1.0, 2, 3])))
+
+
+def test_the_simulator_as_its_own_model_ranks_perfectly_and_its_negation_backwards():
+    data = random_dataset()
+    report = rank_plans(ReplayedSimulator(data), data, CONFIG, n_states=4, n_threads=1)
+    assert report.summary["n_states"] == 4 and len(report.states) == 4
+    for row in report.states:
+        assert row.spearman == pytest.approx(1.0)
+        assert row.regret == pytest.approx(0.0, abs=1e-12)
+        assert row.true_picked == pytest.approx(row.true_best)
+        assert row.predicted_picked == pytest.approx(row.true_best)
+        assert row.true_best > row.true_mean
+    backwards = rank_plans(ReplayedSimulator(data, sign=-1.0), data, CONFIG, n_states=4, n_threads=1)
+    for row in backwards.states:
+        assert row.spearman == pytest.approx(-1.0)
+        assert row.regret > 1.0  # the worst candidate, worse than a random one
+        assert row.predicted_picked == pytest.approx(-row.true_picked)
+    # The same seed draws the same states and candidates.
+    again = rank_plans(ReplayedSimulator(data), data, CONFIG, n_states=4, n_threads=1)
+    assert [(r.episode, r.step, r.true_mean) for r in again.states] == [
+        (r.episode, r.step, r.true_mean) for r in report.states
+    ]
+
+
+def test_a_learned_model_is_ranked_between_the_two():
+    from mbrl_gym.envs import get_task_spec
+    from mbrl_gym.models import DynamicsEnsemble, ModelConfig
+    from mbrl_gym.planning import LearnedDynamics
+
+    torch.manual_seed(0)
+    spec = get_task_spec(TASK)
+    model = DynamicsEnsemble(ModelConfig(hidden_sizes=(8,), n_members=2, dt=0.01), spec.obs_dim, spec.action_dim)
+    dynamics = LearnedDynamics(model, spec.reward, spec.action_low, spec.action_high, task=TASK)
+    data = random_dataset()
+    report = rank_plans(dynamics, data, CONFIG, n_states=3, n_threads=1)
+    for row in report.states:
+        assert -1.0 <= row.spearman <= 1.0 and np.isfinite(row.regret)
+    assert set(report.to_dict()) == {"summary", "states"}
+
+
+def test_bad_inputs_are_clear_errors():
+    data = random_dataset(n_episodes=1, steps=5)
+    env = make_dmc_env(TASK, control_timestep=0.01)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="is the simulator itself"):
+        rank_plans(SimulatorDynamics(env, n_threads=1), data, CONFIG)
+    with pytest.raises(ValueError, match="n_states must be a positive"):
+        rank_plans(ReplayedSimulator(data), data, CONFIG, n_states=0)
+    stateless = random_dataset(n_episodes=1, steps=5, with_states=False)
+    with pytest.raises(ValueError, match="stores no simulator states"):
+        rank_plans(ReplayedSimulator(data), stateless, CONFIG)
+    other = random_dataset(task="pendulum-swingup", n_episodes=1, steps=5, dt=0.02)
+    with pytest.raises(ValueError, match="recorded on pendulum-swingup"):
+        rank_plans(ReplayedSimulator(data), other, CONFIG)
