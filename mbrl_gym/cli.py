@@ -406,7 +406,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
 def _cmd_rank_plans(args: argparse.Namespace) -> int:
     from mbrl_gym.common.io import atomic_write_text
     from mbrl_gym.data import load_episodes
-    from mbrl_gym.evaluation.ranking import rank_plans
+    from mbrl_gym.evaluation.ranking import planner_episodes, rank_plans
     from mbrl_gym.planning import LearnedDynamics, planner_preset
 
     _check_device(args.device)
@@ -417,16 +417,35 @@ def _cmd_rank_plans(args: argparse.Namespace) -> int:
     assert dynamics.task is not None  # from_checkpoint names the task or refuses
     config = planner_preset(dynamics.task, **_planner_overrides(args))
     dynamics.precision = config.precision
-    data = load_episodes(args.dataset)
-    if args.snapshots:
-        data = data.filter(snapshots=args.snapshots)
-    if args.split != "all":
-        train, test = data.split()
-        data = test if args.split == "test" else train
+    if args.states_from == "dataset":
+        if args.dataset is None:
+            raise ValueError("--dataset is needed to rank at a dataset's states (or --states-from model / true)")
+        data = load_episodes(args.dataset)
+        if args.snapshots:
+            data = data.filter(snapshots=args.snapshots)
+        if args.split != "all":
+            train, test = data.split()
+            data = test if args.split == "test" else train
+        where = f"{args.split} states"
+    else:
+        data = planner_episodes(
+            dynamics if args.states_from == "model" else None,
+            config,
+            task=dynamics.task,
+            episodes=args.episodes,
+            time_limit_s=args.time_limit_s,
+            seed=args.seed,
+            n_threads=args.threads,
+        )
+        scores = ", ".join(f"{ep.metadata.get('task_score', float('nan')):.1f}" for ep in data)
+        planned = "learned" if args.states_from == "model" else "true"
+        where = (
+            f"states of {args.episodes} x {args.time_limit_s:g} s planned with the {planned} model (scores {scores})"
+        )
     report = rank_plans(dynamics, data, config, n_states=args.states, seed=args.seed, n_threads=args.threads)
     s = report.summary
     print(
-        f"{dynamics.task}, {s['n_states']} {args.split} states, {config.n_particles} candidates each: "
+        f"{dynamics.task}, {s['n_states']} {where}, {config.n_particles} candidates each: "
         f"rank correlation {s['spearman']['median']:.3f} [p20 {s['spearman']['p20']:.3f}, p80 "
         f"{s['spearman']['p80']:.3f}], regret {s['regret']['median']:.3f} (median; 0: the best candidate, 1: a "
         f"random one)"
@@ -437,11 +456,14 @@ def _cmd_rank_plans(args: argparse.Namespace) -> int:
         f"{s['true_mean']['mean']:.3f} (means over states)"
     )
     if args.out:
+        states: dict[str, Any] = {"states_from": args.states_from}
+        if args.states_from == "dataset":
+            states.update(dataset=args.dataset, split=args.split, snapshots=args.snapshots)
+        else:
+            states.update(episodes=args.episodes, time_limit_s=args.time_limit_s)
         record = {
             "model": args.model,
-            "dataset": args.dataset,
-            "split": args.split,
-            "snapshots": args.snapshots,
+            **states,
             "planner": config.to_dict(),
             **report.to_dict(),
         }
@@ -534,7 +556,15 @@ def build_parser() -> argparse.ArgumentParser:
         "rank-plans", help="does a model rank the planner's candidate plans as the simulator does, at dataset states"
     )
     p.add_argument("--model", required=True, help="a trained model.pt or its run folder")
-    p.add_argument("--dataset", required=True, help="a collect output folder (it stores the simulator states)")
+    p.add_argument("--dataset", help="a collect output folder (it stores the simulator states)")
+    p.add_argument(
+        "--states-from",
+        choices=["dataset", "model", "true"],
+        default="dataset",
+        help="rank at the dataset's states, or at those of episodes planned with the model itself or the true model",
+    )
+    p.add_argument("--episodes", type=int, default=1, help="planner episodes (with --states-from model or true)")
+    p.add_argument("--time-limit-s", type=float, default=2.0, help="their length in s")
     p.add_argument("--task", help="the task whose reward to rank by (default: the model's)")
     p.add_argument("--split", choices=["test", "train", "all"], default="test", help="the dataset's episodes used")
     p.add_argument("--snapshots", type=int, nargs="+", help="only these snapshots' episodes")

@@ -1,7 +1,7 @@
 """Evaluation: episodes -> normalised scores, percentiles, reward discrepancy, plots; a model's ranking of plans."""
 
 from mbrl_gym.evaluation.episodes import EpisodeResult, run_episode, summarize
-from mbrl_gym.evaluation.ranking import PlanRanking, StateRanking, rank_plans
+from mbrl_gym.evaluation.ranking import PlanRanking, StateRanking, planner_episodes, rank_plans
 from mbrl_gym.evaluation.runner import EvaluationConfig, evaluate, finished_episodes
 
 __all__ = [
@@ -11,6 +11,7 @@ __all__ = [
     "StateRanking",
     "evaluate",
     "finished_episodes",
+    "planner_episodes",
     "rank_plans",
     "run_episode",
     "summarize",

@@ -28,12 +28,14 @@ from typing import Any
 import numpy as np
 import torch
 
-from mbrl_gym.data.loader import EpisodeDataset
+from mbrl_gym.data.loader import DatasetInfo, EpisodeDataset
+from mbrl_gym.data.rollout import record_episode
 from mbrl_gym.envs.dmc_env import make_dmc_env
-from mbrl_gym.envs.task_spec import parse_task_name
+from mbrl_gym.envs.task_spec import env_id, get_task_spec, parse_task_name
 from mbrl_gym.planning.cem import CEMPlanner
 from mbrl_gym.planning.config import PlannerConfig
 from mbrl_gym.planning.dynamics import Dynamics
+from mbrl_gym.planning.mpc_policy import learned_model_policy, true_model_policy
 from mbrl_gym.planning.simulator import SimulatorDynamics
 
 
@@ -177,6 +179,69 @@ def rank_plans(
     finally:
         env.close()
     return PlanRanking(rows, _summarize(rows))
+
+
+def planner_episodes(
+    dynamics: Dynamics | None,
+    config: PlannerConfig,
+    task: str | None = None,
+    episodes: int = 1,
+    time_limit_s: float = 2.0,
+    seed: int = 0,
+    n_threads: int | None = None,
+) -> EpisodeDataset:
+    """Episodes of the planner itself, with the simulator state of every step: the states ``rank_plans``
+    should be asked about where a dataset's states are not those planning reaches.
+
+    Args:
+        dynamics: the learned model the planner plans with, or None for the true model (the states good
+            plans lead to).
+        config: the planner's settings; the environment steps at its replan interval.
+        task: the task (default the model's).
+        episodes: episodes, environment seeds ``seed, seed + 1, ...`` (each planner seeded with its seed).
+        time_limit_s: seconds per episode.
+        seed: the first environment seed.
+        n_threads: MuJoCo threads of a true-model planner.
+    """
+    import gymnasium as gym
+
+    name = task or (getattr(dynamics, "task", None) if dynamics is not None else None)
+    if name is None:
+        raise ValueError("give the task whose planner episodes to record")
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise ValueError(f"episodes must be a positive number of episodes, got {episodes!r}")
+    control_dt = config.replan_interval_s
+    if control_dt is None:
+        control_dt = (
+            dynamics.dt / dynamics.action_substeps if dynamics is not None else get_task_spec(name).default_control_dt
+        )
+    domain, task_name = parse_task_name(name)
+    env = gym.make(env_id(domain, task_name), control_timestep=control_dt, time_limit_s=time_limit_s)
+    try:
+        recorded = []
+        for i in range(episodes):
+            if dynamics is None:
+                policy = true_model_policy(env, config, seed=seed + i, n_threads=n_threads)
+            else:
+                policy = learned_model_policy(dynamics, config, control_dt=control_dt, seed=seed + i)
+            episode = record_episode(policy, env, seed + i)
+            episode.id = i
+            recorded.append(episode)
+    finally:
+        env.close()
+    spec = get_task_spec(name)
+    origin = "true" if dynamics is None else "model"
+    info = DatasetInfo(
+        f"mbrl_gym/{name}-mpc-{origin}",
+        None,
+        spec.name,
+        env_id(domain, task_name),
+        spec.obs_dim,
+        spec.action_dim,
+        control_dt,
+        spec.physics_dt,
+    )
+    return EpisodeDataset(recorded, info)
 
 
 def _rank_at(episode, step, env, simulator, dynamics, model_planner, true_planner) -> StateRanking:  # noqa: ANN001

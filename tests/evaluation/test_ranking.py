@@ -127,3 +127,19 @@ def test_bad_inputs_are_clear_errors():
     other = random_dataset(task="pendulum-swingup", n_episodes=1, steps=5, dt=0.02)
     with pytest.raises(ValueError, match="recorded on pendulum-swingup"):
         rank_plans(ReplayedSimulator(data), other, CONFIG)
+
+
+def test_planner_episodes_record_the_states_planning_reaches():
+    from mbrl_gym.evaluation.ranking import planner_episodes
+
+    # The true-model planner's states, restorable: its own simulator ranks them perfectly.
+    data = planner_episodes(None, CONFIG, task=TASK, episodes=2, time_limit_s=0.05, seed=3, n_threads=1)
+    assert len(data) == 2 and [ep.seed for ep in data] == [3, 4] and [ep.id for ep in data] == [0, 1]
+    assert all(len(ep) == 5 and ep.states.shape[0] == 6 for ep in data)  # 0.05 s at the replan interval 0.01 s
+    assert data.info.task == TASK and data.info.control_dt == pytest.approx(0.01)
+    report = rank_plans(ReplayedSimulator(data), data, CONFIG, n_states=3, n_threads=1)
+    assert all(row.spearman == pytest.approx(1.0) for row in report.states)
+    with pytest.raises(ValueError, match="episodes must be a positive"):
+        planner_episodes(None, CONFIG, task=TASK, episodes=0)
+    with pytest.raises(ValueError, match="give the task"):
+        planner_episodes(None, CONFIG)

@@ -124,3 +124,12 @@ def test_rank_plans_command_ranks_a_trained_model_on_the_collected_states(datase
     assert record["summary"]["n_states"] == 3 and len(record["states"]) == 3
     assert record["planner"]["n_particles"] == 8
     assert all(-1 <= s["spearman"] <= 1 for s in record["states"] if s["spearman"] == s["spearman"])
+    assert record["states_from"] == "dataset" and record["split"] == "all"
+    # At the states of the model's own planner: no dataset needed.
+    own = ["rank-plans", "--model", str(tmp_path / "m"), "--states-from", "model", "--time-limit-s", "0.1"]
+    assert main([*own, "--states", "2", "--n-particles", "8", "--threads", "1", "--out", str(out)]) == 0
+    assert "planned with the learned model (scores" in capsys.readouterr().out
+    record = json.loads(out.read_text())
+    assert record["states_from"] == "model" and record["time_limit_s"] == 0.1 and len(record["states"]) == 2
+    assert main(["rank-plans", "--model", str(tmp_path / "m"), "--threads", "1"]) != 0
+    assert "--dataset is needed" in capsys.readouterr().err
