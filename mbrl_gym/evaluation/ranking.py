@@ -120,7 +120,8 @@ def rank_plans(
         config: the planner's settings (Table 1's: ``planner_preset(task)``).
         n_states: states to check.
         seed: seeds the draw of states and the planner's samples.
-        task: the task whose simulator and reward to use; default the model's, else the dataset's.
+        task: the task whose simulator and reward to use; default the model's, else the dataset's (a model
+            that names its task scores by that task's reward, so the two must agree).
         n_threads: MuJoCo threads of the simulator's rollouts (default the thread policy).
 
     Raises:
@@ -141,7 +142,13 @@ def rank_plans(
             "the dataset stores no simulator states (Episode.states, infos['state']), so plans cannot be replayed "
             "in the simulator from its steps; datasets from `mbrl-gym collect` record them"
         )
-    name = task or getattr(dynamics, "task", None) or dataset.info.task
+    model_task = getattr(dynamics, "task", None)
+    if task is not None and model_task is not None and parse_task_name(task) != parse_task_name(model_task):
+        raise ValueError(
+            f"the model scores plans by {model_task}'s reward, the simulator would by {task}'s; load the model for "
+            f"the task to rank on (LearnedDynamics.from_checkpoint(path, task={task!r}))"
+        )
+    name = task or model_task or dataset.info.task
     if name is None:
         raise ValueError("neither the model nor the dataset says which task it is; give task=")
     if dataset.info.task is not None and parse_task_name(dataset.info.task)[0] != parse_task_name(name)[0]:

@@ -121,6 +121,8 @@ def test_bad_inputs_are_clear_errors():
         rank_plans(SimulatorDynamics(env, n_threads=1), data, CONFIG)
     with pytest.raises(ValueError, match="n_states must be a positive"):
         rank_plans(ReplayedSimulator(data), data, CONFIG, n_states=0)
+    with pytest.raises(ValueError, match="scores plans by cartpole-swingup's reward"):
+        rank_plans(ReplayedSimulator(data), data, CONFIG, task="cartpole-balance")
     stateless = random_dataset(n_episodes=1, steps=5, with_states=False)
     with pytest.raises(ValueError, match="stores no simulator states"):
         rank_plans(ReplayedSimulator(data), stateless, CONFIG)
