@@ -25,6 +25,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import torch
 
@@ -35,7 +36,7 @@ from mbrl_gym.envs.task_spec import env_id, get_task_spec, parse_task_name
 from mbrl_gym.planning.cem import CEMPlanner
 from mbrl_gym.planning.config import PlannerConfig
 from mbrl_gym.planning.dynamics import Dynamics
-from mbrl_gym.planning.mpc_policy import learned_model_policy, true_model_policy
+from mbrl_gym.planning.mpc_policy import MPCPolicy, true_model_policy
 from mbrl_gym.planning.simulator import SimulatorDynamics
 
 
@@ -201,8 +202,8 @@ def planner_episodes(
     should be asked about where a dataset's states are not those planning reaches.
 
     Args:
-        dynamics: the learned model the planner plans with, or None for the true model (the states good
-            plans lead to).
+        dynamics: the learned model the planner plans with (not bound to an environment), or None for the
+            true model (the states good plans lead to).
         config: the planner's settings; the environment steps at its replan interval.
         task: the task (default the model's).
         episodes: episodes, environment seeds ``seed, seed + 1, ...`` (each planner seeded with its seed).
@@ -210,8 +211,8 @@ def planner_episodes(
         seed: the first environment seed.
         n_threads: MuJoCo threads of a true-model planner.
     """
-    import gymnasium as gym
-
+    if dynamics is not None and dynamics.bound_to_env:
+        raise ValueError(f"{type(dynamics).__name__} is bound to its own environment; pass None for the true model")
     name = task or (getattr(dynamics, "task", None) if dynamics is not None else None)
     if name is None:
         raise ValueError("give the task whose planner episodes to record")
@@ -230,7 +231,7 @@ def planner_episodes(
             if dynamics is None:
                 policy = true_model_policy(env, config, seed=seed + i, n_threads=n_threads)
             else:
-                policy = learned_model_policy(dynamics, config, control_dt=control_dt, seed=seed + i)
+                policy = MPCPolicy(dynamics, config, control_dt, seed=seed + i)
             episode = record_episode(policy, env, seed + i)
             episode.id = i
             recorded.append(episode)

@@ -97,7 +97,7 @@ def test_the_simulator_as_its_own_model_ranks_perfectly_and_its_negation_backwar
     ]
 
 
-def test_a_learned_model_is_ranked_between_the_two():
+def tiny_learned_model():
     from mbrl_gym.envs import get_task_spec
     from mbrl_gym.models import DynamicsEnsemble, ModelConfig
     from mbrl_gym.planning import LearnedDynamics
@@ -105,7 +105,11 @@ def test_a_learned_model_is_ranked_between_the_two():
     torch.manual_seed(0)
     spec = get_task_spec(TASK)
     model = DynamicsEnsemble(ModelConfig(hidden_sizes=(8,), n_members=2, dt=0.01), spec.obs_dim, spec.action_dim)
-    dynamics = LearnedDynamics(model, spec.reward, spec.action_low, spec.action_high, task=TASK)
+    return LearnedDynamics(model, spec.reward, spec.action_low, spec.action_high, task=TASK)
+
+
+def test_a_learned_model_is_ranked_between_the_two():
+    dynamics = tiny_learned_model()
     data = random_dataset()
     report = rank_plans(dynamics, data, CONFIG, n_states=3, n_threads=1)
     for row in report.states:
@@ -141,6 +145,14 @@ def test_planner_episodes_record_the_states_planning_reaches():
     assert data.info.task == TASK and data.info.control_dt == pytest.approx(0.01)
     report = rank_plans(ReplayedSimulator(data), data, CONFIG, n_states=3, n_threads=1)
     assert all(row.spearman == pytest.approx(1.0) for row in report.states)
+    # A learned model's planner: its own states, from the environment's (the model is untrained).
+    own = planner_episodes(tiny_learned_model(), CONFIG, episodes=1, time_limit_s=0.03, seed=0)
+    assert own.info.task == TASK and len(own[0]) == 3 and own[0].states.shape[0] == 4
+    assert rank_plans(tiny_learned_model(), own, CONFIG, n_states=2, n_threads=1).summary["n_states"] == 2
+    env = make_dmc_env(TASK, control_timestep=0.01)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="pass None for the true model"):
+        planner_episodes(SimulatorDynamics(env, n_threads=1), CONFIG, task=TASK)
     with pytest.raises(ValueError, match="episodes must be a positive"):
         planner_episodes(None, CONFIG, task=TASK, episodes=0)
     with pytest.raises(ValueError, match="give the task"):
