@@ -455,6 +455,10 @@ def _cmd_rank_plans(args: argparse.Namespace) -> int:
         f"{s['predicted_picked']['mean']:.3f}); best candidate {s['true_best']['mean']:.3f}, all candidates "
         f"{s['true_mean']['mean']:.3f} (means over states)"
     )
+    print(
+        f"the model's error on the candidates: normalised MSE {s['candidate_mse']['median']:.3f} over the horizon, "
+        f"{s['candidate_mse_last']['median']:.3f} at its end (median over states)"
+    )
     if args.out:
         states: dict[str, Any] = {"states_from": args.states_from}
         if args.states_from == "dataset":

@@ -54,6 +54,11 @@ class StateRanking:
         true_best, true_picked, true_mean: the simulator's mean reward per control step of the best
             candidate, of the model's pick and over all candidates.
         predicted_picked: the model's mean predicted reward per model step of its pick (its promise).
+        candidate_mse: normalised MSE (by the dataset's variance per observation entry) of the model's
+            predicted observations (member mean) against the simulator's, over the candidates and the
+            horizon's model steps: the model's open-loop error under the planner's actions, where the
+            trainer's trajectory MSE is under the data's.
+        candidate_mse_last: the same at the horizon's last step only.
     """
 
     episode: int
@@ -64,6 +69,8 @@ class StateRanking:
     true_picked: float
     true_mean: float
     predicted_picked: float
+    candidate_mse: float
+    candidate_mse_last: float
 
 
 @dataclass(frozen=True)
@@ -175,6 +182,9 @@ def rank_plans(
         simulator = SimulatorDynamics(env, n_threads=n_threads)
         model_planner = CEMPlanner(dynamics, config, seed=seed)
         true_planner = CEMPlanner(simulator, config.replace(precision="fp32", uncertainty_penalty=0.0), seed=seed)
+        # Errors are normalised by the data's variance per observation entry (the paper's normalised MSE).
+        all_obs = np.concatenate([ep.observations for ep in episodes]).astype(np.float64)
+        obs_var = np.maximum(all_obs.var(axis=0), 1e-12)
         lengths = np.array([len(ep) for ep in episodes])
         rng = np.random.default_rng(seed)
         flat = rng.choice(int(lengths.sum()), size=n_states, replace=n_states > lengths.sum())
@@ -183,7 +193,7 @@ def rank_plans(
         for index in flat:
             which = int(np.searchsorted(bounds, index, side="right"))
             step = int(index - (bounds[which] - lengths[which]))
-            rows.append(_rank_at(episodes[which], step, env, simulator, dynamics, model_planner, true_planner))
+            rows.append(_rank_at(episodes[which], step, env, simulator, dynamics, model_planner, true_planner, obs_var))
     finally:
         env.close()
     return PlanRanking(rows, _summarize(rows))
@@ -252,16 +262,27 @@ def planner_episodes(
     return EpisodeDataset(recorded, info)
 
 
-def _rank_at(episode, step, env, simulator, dynamics, model_planner, true_planner) -> StateRanking:  # noqa: ANN001
+def _rank_at(episode, step, env, simulator, dynamics, model_planner, true_planner, obs_var) -> StateRanking:  # noqa: ANN001
     env.set_state(episode.states[step])
     # The model starts from the observation the planner saw; the simulator from the state behind it
     # (a restored state's touch sensors can differ from the recorded ones, which came out of a step).
     observation = episode.observations[step]
     points = model_planner.sample(model_planner.initial_points())
     with torch.inference_mode():
-        predicted, predicted_rewards, valid = model_planner.score(dynamics.start_state(observation), points)
-        true, true_rewards, true_valid = true_planner.score(simulator.start_state(None), points)
+        predicted_rollout = model_planner.rollout(dynamics.start_state(observation), points)
+        true_rollout = true_planner.rollout(simulator.start_state(None), points)
+        predicted, predicted_rewards, valid = model_planner.score_rollout(predicted_rollout)
+        true, true_rewards, true_valid = true_planner.score_rollout(true_rollout)
     keep = (valid & true_valid).numpy()
+    # The candidates' predicted observations (member mean) against the simulator's at the same times: the
+    # model's error under the planner's actions, which may be far from the data's.
+    predicted_obs = predicted_rollout.observations.double().mean(0).numpy()[keep]  # [N, T_model, O]
+    true_obs = true_rollout.observations[0].double().numpy()[keep]  # [N, T_control, O]
+    per_model_step = true_obs.shape[1] // predicted_obs.shape[1]
+    true_obs = true_obs[:, per_model_step - 1 :: per_model_step][:, : predicted_obs.shape[1]]
+    squared = (predicted_obs - true_obs) ** 2 / obs_var
+    candidate_mse = float(squared.mean()) if squared.size else float("nan")
+    candidate_mse_last = float(squared[:, -1].mean()) if squared.size else float("nan")
     predicted, true = predicted.double().numpy(), true.double().numpy()
     true_per_step = true_rewards.double().mean(1).numpy()
     rho = spearman(predicted[keep], true[keep]) if keep.sum() > 1 else float("nan")
@@ -277,12 +298,23 @@ def _rank_at(episode, step, env, simulator, dynamics, model_planner, true_planne
         true_picked=float(true_per_step[picked]),
         true_mean=float(mean),
         predicted_picked=float(predicted_rewards[picked].double().mean()),
+        candidate_mse=candidate_mse,
+        candidate_mse_last=candidate_mse_last,
     )
 
 
 def _summarize(rows: list[StateRanking]) -> dict[str, Any]:
     summary: dict[str, Any] = {"n_states": len(rows)}
-    for name in ("spearman", "regret", "true_best", "true_picked", "true_mean", "predicted_picked"):
+    for name in (
+        "spearman",
+        "regret",
+        "true_best",
+        "true_picked",
+        "true_mean",
+        "predicted_picked",
+        "candidate_mse",
+        "candidate_mse_last",
+    ):
         values = np.array([getattr(r, name) for r in rows], dtype=np.float64)
         values = values[np.isfinite(values)]
         if len(values) == 0:

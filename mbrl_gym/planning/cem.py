@@ -10,7 +10,7 @@ from typing import Any
 import torch
 
 from mbrl_gym.planning.config import PlannerConfig
-from mbrl_gym.planning.dynamics import Dynamics
+from mbrl_gym.planning.dynamics import Dynamics, Rollout
 from mbrl_gym.planning.noise import colored_noise
 from mbrl_gym.planning.plans import PlanGrid
 
@@ -188,9 +188,15 @@ class CEMPlanner:
         less the uncertainty penalty; -inf where the rollout diverged), the member-averaged rewards
         ``[N, T]`` and validity ``[N]``.
         """
-        actions = self.grid.actions(points)
+        return self.score_rollout(self.rollout(start, points))
+
+    def rollout(self, start: Any, points: torch.Tensor) -> Rollout:
+        """Roll plans ``points`` [N, K, A] out through the dynamics, at the dynamics' step."""
         with torch.inference_mode():
-            rollout = self.dynamics.rollout(start, actions)
+            return self.dynamics.rollout(start, self.grid.actions(points))
+
+    def score_rollout(self, rollout: Rollout) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``score`` of plans already rolled out (``rollout``)."""
         member_rewards = rollout.rewards.to(torch.float32)  # [E, N, T]
         member_returns = self._discounted_sum(member_rewards)
         if self.terminal_value is not None:

@@ -85,6 +85,9 @@ def test_the_simulator_as_its_own_model_ranks_perfectly_and_its_negation_backwar
         assert row.true_picked == pytest.approx(row.true_best)
         assert row.predicted_picked == pytest.approx(row.true_best)
         assert row.true_best > row.true_mean
+        assert row.candidate_mse == pytest.approx(0.0, abs=1e-12) and row.candidate_mse_last == pytest.approx(
+            0.0, abs=1e-12
+        )
     backwards = rank_plans(ReplayedSimulator(data, sign=-1.0), data, CONFIG, n_states=4, n_threads=1)
     for row in backwards.states:
         assert row.spearman == pytest.approx(-1.0)
@@ -114,6 +117,7 @@ def test_a_learned_model_is_ranked_between_the_two():
     report = rank_plans(dynamics, data, CONFIG, n_states=3, n_threads=1)
     for row in report.states:
         assert -1.0 <= row.spearman <= 1.0 and np.isfinite(row.regret)
+        assert row.candidate_mse > 0 and np.isfinite(row.candidate_mse_last)  # an untrained model errs
     assert set(report.to_dict()) == {"summary", "states"}
 
 
