@@ -54,10 +54,11 @@ class StateRanking:
         true_best, true_picked, true_mean: the simulator's mean reward per control step of the best
             candidate, of the model's pick and over all candidates.
         predicted_picked: the model's mean predicted reward per model step of its pick (its promise).
-        candidate_mse: normalised MSE (by the dataset's variance per observation entry) of the model's
-            predicted observations (member mean) against the simulator's, over the candidates and the
-            horizon's model steps: the model's open-loop error under the planner's actions, where the
-            trainer's trajectory MSE is under the data's.
+        candidate_mse: normalised MSE of the model's predicted observations (member mean) against the
+            simulator's, over the candidates and the horizon's model steps: the model's open-loop error under
+            the planner's actions, where the trainer's trajectory MSE is under the data's. Normalised like that
+            one, by the variance per observation entry of the model's training data (of the ranked states'
+            episodes for a model that does not record it).
         candidate_mse_last: the same at the horizon's last step only.
     """
 
@@ -182,9 +183,7 @@ def rank_plans(
         simulator = SimulatorDynamics(env, n_threads=n_threads)
         model_planner = CEMPlanner(dynamics, config, seed=seed)
         true_planner = CEMPlanner(simulator, config.replace(precision="fp32", uncertainty_penalty=0.0), seed=seed)
-        # Errors are normalised by the data's variance per observation entry (the paper's normalised MSE).
-        all_obs = np.concatenate([ep.observations for ep in episodes]).astype(np.float64)
-        obs_var = np.maximum(all_obs.var(axis=0), 1e-12)
+        obs_var = _observation_variance(dynamics, episodes)
         lengths = np.array([len(ep) for ep in episodes])
         rng = np.random.default_rng(seed)
         flat = rng.choice(int(lengths.sum()), size=n_states, replace=n_states > lengths.sum())
@@ -301,6 +300,18 @@ def _rank_at(episode, step, env, simulator, dynamics, model_planner, true_planne
         candidate_mse=candidate_mse,
         candidate_mse_last=candidate_mse_last,
     )
+
+
+def _observation_variance(dynamics: Dynamics, episodes: list) -> np.ndarray:
+    """What errors are normalised by (the paper's normalised MSE): the variance per observation entry of the
+    data the model learned from where it records it (a ``DynamicsEnsemble``'s ``obs_var``), so that the numbers
+    compare across the states ranked at; else of the states' own episodes."""
+    model_var = getattr(getattr(dynamics, "model", None), "obs_var", None)
+    if isinstance(model_var, torch.Tensor) and tuple(model_var.shape) == (dynamics.obs_dim,):
+        variance = model_var.detach().double().cpu().numpy()
+    else:
+        variance = np.concatenate([ep.observations for ep in episodes]).astype(np.float64).var(axis=0)
+    return np.maximum(variance, 1e-12)
 
 
 def _summarize(rows: list[StateRanking]) -> dict[str, Any]:
