@@ -22,13 +22,14 @@ where an evaluation episode costs minutes.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import torch
 
+from mbrl_gym.common.stats import percentiles
 from mbrl_gym.data.loader import DatasetInfo, EpisodeDataset
 from mbrl_gym.data.rollout import record_episode
 from mbrl_gym.envs.dmc_env import make_dmc_env
@@ -74,12 +75,17 @@ class StateRanking:
     candidate_mse_last: float
 
 
+# What the summary summarises: every measure of a state, not where it is.
+_MEASURES = tuple(f.name for f in fields(StateRanking) if f.name not in ("episode", "step"))
+
+
 @dataclass(frozen=True)
 class PlanRanking:
     """``rank_plans``' result: one ``StateRanking`` per state and their summary.
 
-    ``summary`` holds, for each field of ``StateRanking`` but the indices, its ``median``, ``mean`` and
-    ``p20`` / ``p80`` over the states where it is defined, and ``n_states``.
+    ``summary`` holds, for each measure of ``StateRanking`` (all fields but ``episode`` and ``step``), its
+    ``median``, ``mean``, ``p20`` / ``p80``, ``min`` and ``max`` over the states where it is defined, and
+    ``n_states``.
     """
 
     states: list[StateRanking]
@@ -277,8 +283,12 @@ def _rank_at(episode, step, env, simulator, dynamics, model_planner, true_planne
     # model's error under the planner's actions, which may be far from the data's.
     predicted_obs = predicted_rollout.observations.double().mean(0).numpy()[keep]  # [N, T_model, O]
     true_obs = true_rollout.observations[0].double().numpy()[keep]  # [N, T_control, O]
-    per_model_step = true_obs.shape[1] // predicted_obs.shape[1]
-    true_obs = true_obs[:, per_model_step - 1 :: per_model_step][:, : predicted_obs.shape[1]]
+    # A model step spans whole control steps (a multiple of the data's); a horizon that is not a whole number
+    # of model steps ends its last one past the simulator's, which is then left out.
+    per_model_step = max(1, round(dynamics.dt / simulator.dt))
+    true_obs = true_obs[:, per_model_step - 1 :: per_model_step]
+    compared = min(predicted_obs.shape[1], true_obs.shape[1])
+    predicted_obs, true_obs = predicted_obs[:, :compared], true_obs[:, :compared]
     squared = (predicted_obs - true_obs) ** 2 / obs_var
     candidate_mse = float(squared.mean()) if squared.size else float("nan")
     candidate_mse_last = float(squared[:, -1].mean()) if squared.size else float("nan")
@@ -316,21 +326,11 @@ def _observation_variance(dynamics: Dynamics, episodes: list) -> np.ndarray:
 
 def _summarize(rows: list[StateRanking]) -> dict[str, Any]:
     summary: dict[str, Any] = {"n_states": len(rows)}
-    for name in (
-        "spearman",
-        "regret",
-        "true_best",
-        "true_picked",
-        "true_mean",
-        "predicted_picked",
-        "candidate_mse",
-        "candidate_mse_last",
-    ):
+    for name in _MEASURES:
         values = np.array([getattr(r, name) for r in rows], dtype=np.float64)
         values = values[np.isfinite(values)]
         if len(values) == 0:
             summary[name] = {"median": float("nan"), "mean": float("nan"), "p20": float("nan"), "p80": float("nan")}
             continue
-        p20, median, p80 = np.percentile(values, [20, 50, 80])
-        summary[name] = {"median": float(median), "mean": float(values.mean()), "p20": float(p20), "p80": float(p80)}
+        summary[name] = {"median": float(np.median(values)), **percentiles(values.tolist())}
     return summary

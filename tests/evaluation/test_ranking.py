@@ -47,10 +47,11 @@ class ReplayedSimulator(Dynamics):
     """A 'model' that is the simulator itself, found from the observation (the dataset's states by
     observation), optionally with its rewards negated: the orderings rank_plans must recover exactly."""
 
-    def __init__(self, dataset: EpisodeDataset, sign: float = 1.0):
+    def __init__(self, dataset: EpisodeDataset, sign: float = 1.0, dt: float | None = None):
         self.env = make_dmc_env(dataset.info.task, control_timestep=dataset.info.control_dt)
         self.env.reset(seed=0)
-        self.simulator = SimulatorDynamics(self.env, n_threads=1)
+        self.simulator = SimulatorDynamics(self.env, dt=dt, n_threads=1)
+        self.action_substeps = round(self.simulator.dt / dataset.info.control_dt)
         self.states = {ep.observations[t].tobytes(): ep.states[t] for ep in dataset for t in range(len(ep))}
         self.sign = sign
         self.task = dataset.info.task
@@ -65,6 +66,19 @@ class ReplayedSimulator(Dynamics):
         self.env.set_state(start)
         truth = self.simulator.rollout(self.env.get_state(), actions)
         return Rollout(truth.observations, self.sign * truth.rewards, truth.valid)
+
+
+def test_a_coarser_model_step_is_compared_at_its_own_times():
+    # Constant plans (no noise): a simulator stepping 0.03 s at a time predicts exactly what the 0.01 s
+    # simulator observes every third step, so its error on the candidates is zero only if the times line up;
+    # 0.2 s is not a whole number of its steps, and the last one, past the simulator's horizon, is left out.
+    data = random_dataset()
+    still = planner_preset(TASK, n_particles=4, horizon_s=0.2, point_dt=0.1, noise_std=0.0)
+    report = rank_plans(ReplayedSimulator(data, dt=0.03), data, still, n_states=2, n_threads=1)
+    for row in report.states:
+        assert row.candidate_mse == pytest.approx(0.0, abs=1e-9)
+        assert row.candidate_mse_last == pytest.approx(0.0, abs=1e-9)
+        assert np.isnan(row.spearman)  # every candidate the same plan
 
 
 def test_spearman_closed_form():
