@@ -115,7 +115,7 @@ def _model_label(model: str) -> str:
 
 
 # PlannerConfig fields that a command's flag of the same name overrides.
-_PLANNER_FLAGS = ("n_particles", "n_iterations", "horizon_s", "precision", "uncertainty_penalty")
+_PLANNER_FLAGS = ("n_particles", "n_iterations", "horizon_s", "noise_std", "precision", "uncertainty_penalty")
 
 
 def _planner_overrides(args: argparse.Namespace) -> dict[str, Any]:
@@ -575,6 +575,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--states", type=int, default=50, help="dataset states checked")
     p.add_argument("--seed", type=int, default=0, help="seeds the states drawn and the candidates")
     p.add_argument("--n-particles", type=int, help="override the preset's particles (candidates per state)")
+    p.add_argument("--noise-std", type=float, help="override the preset's exploration noise (x action half-range)")
     p.add_argument("--unit-pairs", action="store_true", help=UNIT_PAIRS_HELP + "; also for a model trained without")
     p.add_argument("--precision", choices=["fp32", "bf16"], help="learned model's dtype in rollouts (default fp32)")
     p.add_argument("--uncertainty-penalty", type=float, help="lambda: members' mean return - lambda x their spread")

@@ -330,7 +330,7 @@ def _summarize(rows: list[StateRanking]) -> dict[str, Any]:
         values = np.array([getattr(r, name) for r in rows], dtype=np.float64)
         values = values[np.isfinite(values)]
         if len(values) == 0:
-            summary[name] = {"median": float("nan"), "mean": float("nan"), "p20": float("nan"), "p80": float("nan")}
+            summary[name] = dict.fromkeys(("median", "mean", "p20", "p80", "min", "max"), float("nan"))
             continue
         summary[name] = {"median": float(np.median(values)), **percentiles(values.tolist())}
     return summary

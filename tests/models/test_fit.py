@@ -117,12 +117,15 @@ def test_rank_plans_command_ranks_a_trained_model_on_the_collected_states(datase
     )
     out = tmp_path / "rank.json"
     args = ["rank-plans", "--model", str(tmp_path / "m"), "--dataset", str(dataset), "--split", "all"]
-    assert main([*args, "--states", "3", "--n-particles", "8", "--threads", "1", "--out", str(out)]) == 0
+    assert (
+        main([*args, "--states", "3", "--n-particles", "8", "--noise-std", "0.5", "--threads", "1", "--out", str(out)])
+        == 0
+    )
     printed = capsys.readouterr().out
     assert "rank correlation" in printed and "regret" in printed
     record = json.loads(out.read_text())
     assert record["summary"]["n_states"] == 3 and len(record["states"]) == 3
-    assert record["planner"]["n_particles"] == 8
+    assert record["planner"]["n_particles"] == 8 and record["planner"]["noise_std"] == 0.5
     assert all(-1 <= s["spearman"] <= 1 for s in record["states"] if s["spearman"] == s["spearman"])
     assert record["states_from"] == "dataset" and record["split"] == "all"
     # At the states of the model's own planner: no dataset needed.
