@@ -293,6 +293,7 @@ def _cmd_learn(args: argparse.Namespace) -> int:
         "episodes_per_round": args.episodes_per_round,
         "updates_per_round": args.updates_per_round,
         "validation_every": args.validation_every,
+        "own_data_fraction": args.own_data_fraction,
         "control_dt": args.control_dt,
         "time_limit_s": args.time_limit_s,
     }
@@ -342,7 +343,15 @@ def _cmd_learn(args: argparse.Namespace) -> int:
     _check_device(args.device)
     out = _check_out(args.out or f"runs/learn/{args.task}-seed{args.seed}")
     _threads(args)
-    agent = MPCAgent(args.task, config, out_dir=out, init_dataset=args.init_dataset, device=args.device, verbose=0)
+    agent = MPCAgent(
+        args.task,
+        config,
+        out_dir=out,
+        init_dataset=args.init_dataset,
+        init_model=args.init_model,
+        device=args.device,
+        verbose=0,
+    )
     agent.learn(args.timesteps, progress_bar=not args.no_progress)
     print(f"{agent.spec.name}: score of each episode (dm_control reward, max 1000) after its environment steps")
     steps = 0
@@ -619,6 +628,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--task", required=True, help="e.g. cartpole-swingup")
     p.add_argument("--timesteps", type=int, required=True, help="environment steps in all (a rerun continues)")
     p.add_argument("--init-dataset", help="start from this dataset (a collect folder, Minari id or path)")
+    p.add_argument(
+        "--init-model", help="first training continues from this trained model (a train-model folder or model.pt)"
+    )
+    p.add_argument(
+        "--own-data-fraction",
+        type=float,
+        help="with --init-dataset: share of each batch from the agent's own episodes (default: all windows alike)",
+    )
     p.add_argument("--initial-episodes", type=int, help="random episodes before the first model (default 1)")
     p.add_argument(
         "--initial-noise-beta",

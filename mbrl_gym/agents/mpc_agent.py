@@ -48,6 +48,7 @@ from mbrl_gym.agents.value import (
     value_bytes,
 )
 from mbrl_gym.common.config import JsonConfig
+from mbrl_gym.common.device import resolve_device
 from mbrl_gym.common.io import atomic_write_bytes
 from mbrl_gym.common.run_folder import RunFolder
 from mbrl_gym.common.timesteps import multiple_of
@@ -57,7 +58,7 @@ from mbrl_gym.data.wrappers import derive_seed
 from mbrl_gym.envs.task_spec import TaskSpec, get_task_spec, parse_task_name
 from mbrl_gym.models.checkpoint import load_model, model_bytes
 from mbrl_gym.models.config import ModelConfig, TrainingConfig, model_preset
-from mbrl_gym.models.data import Trajectories
+from mbrl_gym.models.data import MixedWindowSampler, Trajectories, WindowSampler
 from mbrl_gym.models.ensemble import DynamicsEnsemble
 from mbrl_gym.models.trainer import FitResult, Trainer, evaluate_model
 from mbrl_gym.planning.config import PlannerConfig, planner_preset
@@ -126,6 +127,11 @@ class AgentConfig(JsonConfig):
             Measured on cartpole-swingup from scratch (0.5 s + V, 3 seeds): half the replan time, but no faster
             learning (780.5 at the 8th episode against 762.6 without; behind in episodes 4-7, where V, the
             value of a policy that has not yet balanced the pole, misleads the short plan; docs/results.md).
+        own_data_fraction: for an agent started from a dataset (``MPCAgent(init_dataset=...)``), the share of
+            every training batch drawn from the agent's own episodes, the rest from the dataset's
+            (``models.data.MixedWindowSampler``). None (the default) draws every window alike, so 10 s of
+            the agent's own beside a 100-episode dataset is 1% of the training: the model hardly learns the
+            states its plans reach. Rounds before the agent has its own episodes train on the dataset alone.
         uncertainty_penalty_by_round: the planner's ``uncertainty_penalty`` in the MPC rounds 1, 2, ...
             (e.g. ``(-0.5, -0.5)``: optimistic exploration in the first two); later rounds use the
             planner's own.
@@ -149,6 +155,7 @@ class AgentConfig(JsonConfig):
     planner: PlannerConfig | None = None
     value: ValueConfig | None = None
     uncertainty_penalty_by_round: tuple[float, ...] = ()
+    own_data_fraction: float | None = None
     control_dt: float | None = None
     time_limit_s: float | None = None
     seed: int = 0
@@ -180,20 +187,28 @@ class AgentConfig(JsonConfig):
                     f"or stop by: give a training config with keep='last' and patience=None (got keep={keep!r}, "
                     f"patience={patience})"
                 )
+        fraction = self.own_data_fraction
+        if fraction is not None and not 0 < fraction < 1:
+            raise ValueError(
+                f"AgentConfig.own_data_fraction is a share of each batch, strictly between 0 and 1, got {fraction} "
+                "(None: every window alike)"
+            )
         self._require_positive_seconds("validation_block_s", "control_dt", "time_limit_s")
         if self.seed < 0:
             raise ValueError(f"AgentConfig.seed must be >= 0, got {self.seed}")
 
     def to_dict(self) -> dict[str, Any]:
         """The fields as a dict; ``initial_noise_beta`` only where it is not 0, ``value`` where it is set,
-        ``clip_position_limits`` and ``project_unit_pairs`` where they are True and the model's ``angle_dims``,
+        ``clip_position_limits`` and ``project_unit_pairs`` where they are True, ``own_data_fraction`` where
+        it is set, and the model's ``angle_dims``,
         ``position_limits`` and ``unit_pairs`` only where they are not empty (they came later), so the folders of
         runs made before them still resume."""
         fields = super().to_dict()
         if fields["initial_noise_beta"] == 0:
             del fields["initial_noise_beta"]
-        if fields["value"] is None:
-            del fields["value"]
+        for optional in ("value", "own_data_fraction"):
+            if fields[optional] is None:
+                del fields[optional]
         for flag in ("clip_position_limits", "project_unit_pairs"):
             if not fields[flag]:
                 del fields[flag]
@@ -297,6 +312,10 @@ class MPCAgent:
             continues it. None: in memory only.
         init_dataset: a dataset to start from instead of random episodes: anything ``load_episodes`` takes
             (a ``collect`` output folder, a Minari id or path); its episodes join the agent's data.
+        init_model: a trained model of the task (``model.pt`` or its ``train-model`` folder) that the first
+            training continues from (validated before its first update, so it is kept where the training
+            does not improve on it) instead of a fresh ensemble; its configuration is the agent's model.
+            With ``init_dataset`` the model it was trained on, the loop starts where an offline study ended.
         tensorboard_log: folder of the TensorBoard logs (SB3's argument); default ``out_dir/tensorboard``.
         verbose: 0 silent, 1 one line per round (SB3's logger to stdout as well).
         device: torch device of the model.
@@ -310,6 +329,7 @@ class MPCAgent:
         *,
         out_dir: str | Path | None = None,
         init_dataset: Any = None,
+        init_model: str | Path | None = None,
         tensorboard_log: str | None = None,
         verbose: int = 1,
         device: str = "cpu",
@@ -327,7 +347,17 @@ class MPCAgent:
             raise ValueError("AgentConfig.initial_episodes is 0 and no init_dataset is given: the agent has no data")
         self.control_dt = float(base.control_dt)
         self.episode_steps: int | None = base.max_episode_steps
+        self.init_model = None if init_model is None else str(init_model)
+        self._start_model: DynamicsEnsemble | None = None
+        if self.init_model is not None:
+            self._start_model = self._load_init_model(self.init_model, config.model)
+            config = config.replace(model=self._start_model.config)
         self.config = config.resolved(self.control_dt)
+        if self.config.own_data_fraction is not None and init_dataset is None:
+            raise ValueError(
+                "AgentConfig.own_data_fraction shares each batch between an initial dataset and the agent's own "
+                "episodes, and no init_dataset is given: give one, or leave the fraction None"
+            )
         self._check_steps()
         self.device = torch.device(device)
         self.verbose, self.progress = verbose, progress
@@ -470,8 +500,9 @@ class MPCAgent:
                     f"{path} is not an MPCAgent run folder (no agent config.json); give a saved agent's .zip"
                 )
             config = AgentConfig.from_dict(record["agent"])
-            # The folder's record names the dataset the run started from; it is part of what the folder holds.
+            # The folder's record names the dataset and model the run started from; they are part of what it holds.
             kwargs.setdefault("init_dataset", record.get("init_dataset"))
+            kwargs.setdefault("init_model", record.get("init_model"))
             return cls(config.task if env is None else env, config, out_dir=path, **kwargs)
         try:
             with zipfile.ZipFile(path) as archive:
@@ -604,14 +635,11 @@ class MPCAgent:
         """Train on every episode so far (from the previous round's model where ``warm_start``)."""
         config = self.config
         assert config.model is not None and config.training is not None
-        data = Trajectories(
-            [e.observations.astype(np.float32) for e in self.episodes],
-            [e.actions.astype(np.float32) for e in self.episodes],
-            self.control_dt,
-        )
+        data = _trajectories(self.episodes, self.control_dt)
         newest = self._newest_episodes_mse(round_index)  # before training: the model that planned them
         if config.validation_every == 0:
             train = test = data
+            block = None
         else:
             # Episodes shorter than validation_every blocks (short runs) get shorter blocks, so each still has one.
             longest = max(len(e) for e in self.episodes)
@@ -619,7 +647,10 @@ class MPCAgent:
             train, test = data.holdout_blocks(block, config.validation_every)
         training = config.training.replace(seed=derive_seed(config.seed, _TRAINING_STREAM, round_index) % 2**31)
         warm = self.model if config.warm_start else None
-        trainer = Trainer(train, test, config.model, training, warm_start=warm)
+        if round_index == 0 and self._start_model is not None:
+            warm = self._start_model
+        sampler = self._mixed_sampler(block)
+        trainer = Trainer(train, test, config.model, training, sampler=sampler, warm_start=warm)
         out = None if self.folder is None else self.folder.path("rounds", f"round_{round_index:03d}", "model")
         meta = {
             "task": self.spec.name,
@@ -640,6 +671,30 @@ class MPCAgent:
             self._write_state()
         self._log_round(row, dump=(len(self.rounds) % max(1, log_interval) == 0))
         return fit
+
+    def _mixed_sampler(self, block: int | None) -> MixedWindowSampler | None:
+        """The training windows of an agent with ``own_data_fraction``: that share of each batch from its own
+        episodes' training part, the rest from the initial dataset's; None where the windows are drawn alike.
+
+        Each group is split as the pooled data are (``block`` steps, the same phases: the dataset's episodes
+        come first), so the statistics and the validation stay the pooled data's; only how often each
+        group's windows are drawn changes. ``block`` None: nothing held out."""
+        config = self.config
+        assert config.training is not None
+        fraction = config.own_data_fraction
+        given = [e for e in self.episodes if "source" in e.metadata]
+        own = [e for e in self.episodes if "source" not in e.metadata]
+        if fraction is None or not given or not own:
+            return None
+        k, horizon = self._action_substeps(), config.training.multi_step_horizon
+        device = resolve_device(config.training.device, "TrainingConfig.device")
+        sources = []
+        for group, phase in ((given, 0), (own, len(given))):
+            data = _trajectories(group, self.control_dt)
+            if block is not None:
+                data = data.holdout_blocks(block, config.validation_every, first_phase=phase)[0]
+            sources.append(WindowSampler(data.subsample(k), horizon, device))
+        return MixedWindowSampler(sources, [1 - fraction, fraction])
 
     def _fit_value(self, round_index: int, data: Trajectories) -> dict[str, float]:
         """Refit the terminal value on ``data`` (every episode, at the model's step) from the previous round's,
@@ -709,6 +764,24 @@ class MPCAgent:
         assert self.folder is not None
         return self.folder.path("episodes", f"episode_{index:06d}.npz")
 
+    def _load_init_model(self, path: str, model: ModelConfig | None) -> DynamicsEnsemble:
+        """The ``init_model`` checkpoint, checked against the task and a model config the caller gave."""
+        start, meta = load_model(path, "cpu", remedy="give a model trained with mbrl-gym train-model on this task")
+        task = meta.get("task")
+        if task is not None and get_task_spec(task).name != self.spec.name:
+            raise ValueError(f"init_model {path} is a model of {task}; this agent runs {self.spec.name}")
+        if start.obs_dim != self.spec.obs_dim or start.action_dim != self.spec.action_dim:
+            raise ValueError(
+                f"init_model {path} maps ({start.obs_dim}, {start.action_dim}) observations and actions; "
+                f"{self.spec.name} has ({self.spec.obs_dim}, {self.spec.action_dim})"
+            )
+        if model is not None and model != start.config:
+            raise ValueError(
+                f"AgentConfig.model is {model}, but init_model {path} is a {start.config}: leave AgentConfig.model "
+                "unset (the init model's is taken) or give the same"
+            )
+        return start
+
     def _add_initial_dataset(self) -> None:
         from mbrl_gym.data.loader import load_episodes
 
@@ -744,6 +817,8 @@ class MPCAgent:
     def _open_folder(self) -> None:
         assert self.folder is not None
         record = {"agent": self.config.to_dict(), "init_dataset": self.init_dataset, "control_dt": self.control_dt}
+        if self.init_model is not None:  # only where given, so the folders of earlier runs still resume
+            record["init_model"] = self.init_model
         state = self.folder.read_json(STATE_FILE)
         episodes = sorted(self.folder.path("episodes").glob("episode_*.npz")) if self.folder.root.exists() else []
         self.folder.claim(record, has_results=bool(state or episodes), results="a run")
@@ -947,3 +1022,9 @@ def _vec_env(env: Any, task: str | None, config: AgentConfig | None) -> tuple[An
     if not isinstance(base, DMCEnv):
         raise TypeError(f"MPCAgent needs an mbrl_gym suite environment, got {type(base).__name__} under the wrappers")
     return venv, base
+
+
+def _trajectories(episodes: Sequence[Episode], dt: float) -> Trajectories:
+    return Trajectories(
+        [e.observations.astype(np.float32) for e in episodes], [e.actions.astype(np.float32) for e in episodes], dt
+    )

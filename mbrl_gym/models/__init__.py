@@ -2,7 +2,7 @@
 
 from mbrl_gym.models.checkpoint import load_model, save_model
 from mbrl_gym.models.config import MODEL_PRESETS, ModelConfig, TrainingConfig, model_preset
-from mbrl_gym.models.data import Trajectories, WindowSampler, WindowSource
+from mbrl_gym.models.data import MixedWindowSampler, Trajectories, WindowSampler, WindowSource
 from mbrl_gym.models.ensemble import DynamicsEnsemble, EnsembleLinear
 from mbrl_gym.models.trainer import FitResult, Trainer, TrainingDivergedError, evaluate_model, train_model
 
@@ -11,6 +11,7 @@ __all__ = [
     "DynamicsEnsemble",
     "EnsembleLinear",
     "FitResult",
+    "MixedWindowSampler",
     "ModelConfig",
     "Trainer",
     "TrainingConfig",

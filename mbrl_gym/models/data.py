@@ -7,6 +7,7 @@ model takes (the mean of the step's k control actions).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
@@ -91,14 +92,15 @@ class Trajectories:
             act.append(model_actions(a[blocks]))
         return Trajectories(obs, act, self.dt * k)
 
-    def holdout_blocks(self, block_steps: int, every: int) -> tuple[Trajectories, Trajectories]:
+    def holdout_blocks(self, block_steps: int, every: int, first_phase: int = 0) -> tuple[Trajectories, Trajectories]:
         """Split off a validation set from within the episodes: ``(train, test)``.
 
         Each episode is cut into blocks of ``block_steps`` steps and every ``every``-th block is held out
-        (episode i starts counting at its block i, so the held-out blocks fall at different phases of
-        different episodes); the blocks in between stay together as training segments. An agent whose
-        data come one episode at a time validates this way on every episode it has, where holding out
-        whole episodes would leave it nothing to train on or test with early on.
+        (episode i starts counting at its block i + ``first_phase``, so the held-out blocks fall at
+        different phases of different episodes); the blocks in between stay together as training segments.
+        An agent whose data come one episode at a time validates this way on every episode it has, where
+        holding out whole episodes would leave it nothing to train on or test with early on. Splitting the
+        episodes from ``n`` on with ``first_phase=n`` gives the same segments as splitting them all.
 
         Raises:
             ValueError: ``block_steps`` or ``every`` below 1 or 2, or no episode long enough for a test block.
@@ -108,7 +110,7 @@ class Trajectories:
         parts: dict[bool, tuple[list[np.ndarray], list[np.ndarray]]] = {False: ([], []), True: ([], [])}
         for episode, (o, a) in enumerate(zip(self.observations, self.actions, strict=True)):
             n_blocks = -(-len(a) // block_steps)
-            held = [(block + episode) % every == 0 for block in range(n_blocks)]
+            held = [(block + episode + first_phase) % every == 0 for block in range(n_blocks)]
             start = 0
             while start < n_blocks:
                 end = start
@@ -216,3 +218,47 @@ class WindowSampler:
         obs = self.obs[start[..., 0, None] + self.steps_obs[: horizon + 1]]
         act = self.act[start[..., 1, None] + self.steps_act[:horizon]]
         return obs, act
+
+
+class MixedWindowSampler:
+    """Draws a fixed share of every batch from each of several window sources.
+
+    An agent that starts from a large collected dataset and adds its own episodes one at a time would,
+    sampling all windows alike, train on its own data a fraction ``own / (own + dataset)`` of the time:
+    a 10 s episode beside 100 episodes is 1%. Mixing gives its own episodes a set share of every update
+    (as replay buffers that mix offline and online data do), whatever their count.
+
+    Args:
+        sources: the window sources (e.g. one ``WindowSampler`` each), all at the model's step.
+        fractions: the share of each batch drawn from each source, > 0, summing to 1. A batch of ``n``
+            windows gets ``floor(n * f)`` from each source and the rest one each to the sources with the
+            largest remainders (ties: the earlier source), so the split is the same at every update.
+    """
+
+    def __init__(self, sources: Sequence[WindowSource], fractions: Sequence[float]):
+        if len(sources) != len(fractions) or not sources:
+            raise ValueError(f"need one fraction per source, got {len(sources)} sources and {len(fractions)} fractions")
+        shares = np.asarray(fractions, dtype=np.float64)
+        if not np.isfinite(shares).all() or (shares <= 0).any() or abs(shares.sum() - 1.0) > 1e-9:
+            raise ValueError(f"the fractions must be > 0 and sum to 1, got {list(fractions)}")
+        self.sources, self.fractions = list(sources), shares
+
+    def counts(self, batch: int) -> list[int]:
+        """Windows drawn from each source in a batch of ``batch`` (they sum to ``batch``)."""
+        exact = self.fractions * batch
+        counts = np.floor(exact).astype(int)
+        order = np.argsort(-(exact - counts), kind="stable")
+        counts[order[: batch - int(counts.sum())]] += 1
+        return [int(c) for c in counts]
+
+    def sample(
+        self, n_members: int, batch: int, horizon: int, generator: torch.Generator
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Windows ``[E, batch, horizon + 1, O]`` / ``[E, batch, horizon, A]``: each source's share, in the
+        sources' order along the batch (the loss averages over the batch, so the order does not matter)."""
+        parts = [
+            source.sample(n_members, count, horizon, generator)
+            for source, count in zip(self.sources, self.counts(batch), strict=True)
+            if count > 0
+        ]
+        return torch.cat([obs for obs, _ in parts], dim=1), torch.cat([act for _, act in parts], dim=1)

@@ -17,6 +17,7 @@ from mbrl_gym.data.wrappers import derive_seed
 from mbrl_gym.envs.task_spec import get_task_spec
 from mbrl_gym.models import ModelConfig, load_model
 from mbrl_gym.models.data import Trajectories
+from mbrl_gym.models.trainer import evaluate_model
 from mbrl_gym.planning import planner_preset
 
 TASK = "cartpole-swingup"
@@ -205,6 +206,72 @@ def test_a_run_folder_started_from_a_dataset_loads(trained, tmp_path):
     same_weights(loaded.model, started.model)
     observation = started.episodes[-1].observations[0]
     np.testing.assert_array_equal(loaded.predict(observation)[0], started.predict(observation)[0])
+
+
+def episodes_data(episodes):
+    return Trajectories([e.observations for e in episodes], [e.actions for e in episodes], 0.01)
+
+
+def test_an_init_model_is_where_the_first_training_starts(trained, tmp_path):
+    _, out = trained
+    dataset = out / "dataset" / f"mbrl_gym/{TASK}-mpc-agent-v0"
+    init = out / "rounds" / "round_002" / "model"
+    start, _ = load_model(init)
+    config = tiny(model=None, updates_per_round=20)  # the model comes from the init model, not Table 1's preset
+    agent = MPCAgent(TASK, config, out_dir=tmp_path / "run", init_dataset=dataset, init_model=init, verbose=0)
+    assert agent.config.model == start.config
+    agent.learn(0)  # round 0 only: the training on the dataset
+    history = json.loads((tmp_path / "run" / "rounds" / "round_000" / "model" / "metrics.json").read_text())["history"]
+    # Validated before its first update: the init model's own error on the agent's held-out blocks (10 steps, one
+    # in 5), measured here independently with its statistics refitted to the training blocks as the trainer does.
+    train, test = episodes_data(agent.episodes).holdout_blocks(10, 5)
+    start.refit_statistics(*train.transitions())
+    expected = evaluate_model(start, test, agent.config.training.trajectory_horizon_s)["trajectory_mse"]
+    assert history[0]["update"] == 0 and history[0]["trajectory_mse"] == pytest.approx(expected, rel=1e-5)
+    assert MPCAgent.load(tmp_path / "run", verbose=0).init_model == str(init)  # the folder remembers it
+    fresh = MPCAgent(TASK, tiny(updates_per_round=20), out_dir=tmp_path / "fresh", init_dataset=dataset, verbose=0)
+    fresh.learn(0)
+    fresh_history = json.loads((tmp_path / "fresh" / "rounds" / "round_000" / "model" / "metrics.json").read_text())
+    assert fresh_history["history"][0]["update"] > 0  # a fresh ensemble has nothing to validate before training
+
+
+def test_init_model_of_another_task_or_configuration_is_named(trained, tmp_path):
+    from mbrl_gym.models import DynamicsEnsemble, save_model
+
+    _, out = trained
+    init = out / "rounds" / "round_002" / "model"
+    with pytest.raises(ValueError, match=r"AgentConfig.model is .* but init_model .* leave AgentConfig.model unset"):
+        MPCAgent(TASK, tiny(model=ModelConfig(hidden_sizes=(16,), n_members=2)), init_model=init, verbose=0)
+    walker = DynamicsEnsemble(ModelConfig(hidden_sizes=(8,), n_members=1), 24, 6)
+    save_model(walker, tmp_path / "walker.pt", {"task": "walker-walk"})
+    with pytest.raises(ValueError, match="is a model of walker-walk; this agent runs cartpole-swingup"):
+        MPCAgent(TASK, tiny(model=None), init_model=tmp_path / "walker.pt", verbose=0)
+    save_model(walker, tmp_path / "nameless.pt", {})
+    with pytest.raises(ValueError, match=r"maps \(24, 6\) observations and actions; cartpole-swingup has \(5, 1\)"):
+        MPCAgent(TASK, tiny(model=None), init_model=tmp_path / "nameless.pt", verbose=0)
+    with pytest.raises(FileNotFoundError):
+        MPCAgent(TASK, tiny(model=None), init_model=tmp_path / "missing", verbose=0)
+
+
+def test_own_data_fraction_gives_the_agents_episodes_their_share_of_each_batch(trained):
+    _, out = trained
+    dataset = out / "dataset" / f"mbrl_gym/{TASK}-mpc-agent-v0"
+    agent = MPCAgent(TASK, tiny(own_data_fraction=0.5), init_dataset=dataset, verbose=0)
+    assert agent._mixed_sampler(10) is None  # nothing of its own yet: round 0 trains on the dataset alone
+    agent.learn(50)
+    assert [e.metadata["round"] for e in agent.episodes] == [0, 0, 0, 1] and len(agent.rounds) == 2
+    sampler = agent._mixed_sampler(10)  # round 1's windows (blocks of 10 steps, one in 5 held out)
+    assert sampler is not None and sampler.counts(512) == [256, 256]
+    # The two sources hold the pooled split's training segments, the dataset's first: only the odds change.
+    train, _ = episodes_data(agent.episodes).holdout_blocks(10, 5)
+    given_train, _ = episodes_data(agent.episodes[:3]).holdout_blocks(10, 5)
+    pooled = torch.cat([source.obs for source in sampler.sources])
+    np.testing.assert_array_equal(sampler.sources[0].obs.numpy(), np.concatenate(given_train.observations))
+    np.testing.assert_array_equal(pooled.numpy(), np.concatenate(train.observations))
+    with pytest.raises(ValueError, match="no init_dataset is given"):
+        MPCAgent(TASK, tiny(own_data_fraction=0.5), verbose=0)
+    with pytest.raises(ValueError, match="strictly between 0 and 1, got 1.0"):
+        tiny(own_data_fraction=1.0)
 
 
 def test_bad_inputs_are_named():

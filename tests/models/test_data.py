@@ -1,7 +1,8 @@
 import numpy as np
 import pytest
+import torch
 
-from mbrl_gym.models import Trajectories
+from mbrl_gym.models import MixedWindowSampler, Trajectories, WindowSampler
 
 
 def numbered(lengths):
@@ -33,3 +34,40 @@ def test_holdout_blocks_refuses_what_leaves_no_test_or_no_training_data():
         numbered([4]).holdout_blocks(block_steps=5, every=3)  # one block, held out
     with pytest.raises(ValueError, match="every >= 2"):
         numbered([20]).holdout_blocks(block_steps=5, every=1)
+
+
+def test_holdout_blocks_from_a_first_phase_split_a_tail_of_episodes_as_the_whole_split_does():
+    data = numbered([23, 10, 7, 12])
+    train, test = data.holdout_blocks(block_steps=5, every=3)
+    tail = Trajectories(data.observations[2:], data.actions[2:], data.dt)
+    tail_train, tail_test = tail.holdout_blocks(block_steps=5, every=3, first_phase=2)
+    assert segments(tail_train) == [s for s in segments(train) if s[0] >= 2]
+    assert segments(tail_test) == [s for s in segments(test) if s[0] >= 2]
+    assert segments(tail.holdout_blocks(5, 3)[1]) != segments(tail_test)  # without the phase, other blocks
+
+
+def constant(value, n_episodes=2, steps=20):
+    obs = [np.full((steps + 1, 3), value, np.float32) for _ in range(n_episodes)]
+    act = [np.full((steps, 1), value, np.float32) for _ in range(n_episodes)]
+    return WindowSampler(Trajectories(obs, act, 0.01), length=4, device=torch.device("cpu"))
+
+
+def test_mixed_windows_give_each_source_its_share_of_every_batch():
+    sampler = MixedWindowSampler([constant(0.0), constant(1.0)], [0.25, 0.75])
+    # 10 x 0.25 = 2.5 and 7.5: the half left over goes to the first source (the tie's earlier).
+    assert sampler.counts(10) == [3, 7] and sampler.counts(8) == [2, 6] and sampler.counts(1) == [0, 1]
+    generator = torch.Generator().manual_seed(0)
+    obs, act = sampler.sample(n_members=3, batch=10, horizon=4, generator=generator)
+    assert obs.shape == (3, 10, 5, 3) and act.shape == (3, 10, 4, 1)
+    from_second = obs[..., 0, 0] == 1.0
+    assert from_second.sum(dim=1).tolist() == [7, 7, 7]  # every member gets the split
+    assert torch.equal(act[..., 0, 0] == 1.0, from_second)  # actions come from the same source as observations
+    obs, _ = sampler.sample(n_members=2, batch=1, horizon=2, generator=generator)
+    assert obs.shape == (2, 1, 3, 3) and (obs == 1).all()  # a source with no share in this batch is not drawn
+
+
+@pytest.mark.parametrize("fractions", [[0.5], [0.5, 0.6], [1.0, 0.0], [float("nan"), 1.0], [-0.5, 1.5]])
+def test_mixed_windows_refuse_fractions_that_are_not_a_split(fractions):
+    sources = [constant(0.0), constant(1.0)]
+    with pytest.raises(ValueError, match="fraction"):
+        MixedWindowSampler(sources, fractions)
