@@ -531,7 +531,7 @@ class MPCAgent:
             wanted = 0 if self.init_dataset is not None else self.config.initial_episodes
         else:
             wanted = self.config.episodes_per_round
-        done = sum(1 for e in self.episodes if e.metadata.get("round") == round_index and "source" not in e.metadata)
+        done = len(self._acted(round_index))
         for _ in range(wanted - done):
             episode, go_on = self._run_episode(len(self.episodes), round_index, callback)
             if episode is not None:
@@ -543,7 +543,11 @@ class MPCAgent:
         return True
 
     def _round_started(self, round_index: int) -> bool:
-        return any(e.metadata.get("round") == round_index and "source" not in e.metadata for e in self.episodes)
+        return bool(self._acted(round_index))
+
+    def _acted(self, round_index: int) -> list[Episode]:
+        """The episodes the agent itself ran in round ``round_index`` (not an initial dataset's, also round 0)."""
+        return [e for e in self.episodes if e.metadata.get("round") == round_index and "source" not in e.metadata]
 
     def _run_episode(self, index: int, round_index: int, callback: Any) -> tuple[Episode | None, bool]:
         """Episode ``index`` of the agent's data, from its own seeds, and whether to go on. A callback that stops
@@ -724,7 +728,7 @@ class MPCAgent:
     def _newest_episodes_mse(self, round_index: int) -> float | None:
         """The current model's trajectory MSE on the episodes acted in ``round_index`` (the ones it planned and
         was never trained on); None before the first model."""
-        acted = [e for e in self.episodes if e.metadata.get("round") == round_index and "source" not in e.metadata]
+        acted = self._acted(round_index)
         if self.model is None or not acted or self.config.training is None:
             return None
         newest = Trajectories([e.observations for e in acted], [e.actions for e in acted], self.control_dt)
@@ -733,7 +737,7 @@ class MPCAgent:
         return float(metrics["trajectory_mse"])
 
     def _round_row(self, round_index: int, fit: FitResult, train_s: float) -> dict[str, Any]:
-        acted = [e for e in self.episodes if e.metadata.get("round") == round_index]
+        acted = self._acted(round_index)
         best = fit.best
         return {
             "round": round_index,

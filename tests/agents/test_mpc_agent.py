@@ -193,6 +193,8 @@ def test_an_initial_dataset_replaces_the_random_episodes(trained, tmp_path):
     started.learn(50)
     assert [e.metadata["round"] for e in started.episodes] == [0, 0, 0, 1]
     assert started.num_timesteps == 50
+    # A round's row lists the episodes the agent ran: none in round 0, whose data were given.
+    assert [r["episodes"] for r in started.rounds] == [[], [3]] and started.rounds[0]["scores"] == []
 
 
 def test_a_run_folder_started_from_a_dataset_loads(trained, tmp_path):
