@@ -653,8 +653,10 @@ class MPCAgent:
         warm = self.model if config.warm_start else None
         if round_index == 0 and self._start_model is not None:
             warm = self._start_model
-        sampler = self._mixed_sampler(block)
-        trainer = Trainer(train, test, config.model, training, sampler=sampler, warm_start=warm)
+        sampler, test_shares = self._mixture(block) or (None, None)
+        trainer = Trainer(
+            train, test, config.model, training, sampler=sampler, warm_start=warm, test_shares=test_shares
+        )
         out = None if self.folder is None else self.folder.path("rounds", f"round_{round_index:03d}", "model")
         meta = {
             "task": self.spec.name,
@@ -676,13 +678,14 @@ class MPCAgent:
         self._log_round(row, dump=(len(self.rounds) % max(1, log_interval) == 0))
         return fit
 
-    def _mixed_sampler(self, block: int | None) -> MixedWindowSampler | None:
-        """The training windows of an agent with ``own_data_fraction``: that share of each batch from its own
-        episodes' training part, the rest from the initial dataset's; None where the windows are drawn alike.
+    def _mixture(self, block: int | None) -> tuple[MixedWindowSampler, list[tuple[Trajectories, float]]] | None:
+        """The training windows and validation of an agent with ``own_data_fraction``: that share of each
+        batch from its own episodes' training blocks, the rest from the initial dataset's, and the validation
+        weighted alike over the two groups' held-out blocks (pooled, the dataset's blocks would outvote the
+        agent's and keep the model that ignores them). None where windows are drawn alike.
 
         Each group is split as the pooled data are (``block`` steps, the same phases: the dataset's episodes
-        come first), so the statistics and the validation stay the pooled data's; only how often each
-        group's windows are drawn changes. ``block`` None: nothing held out."""
+        come first), so the data statistics stay the pooled data's. ``block`` None: nothing held out."""
         config = self.config
         assert config.training is not None
         fraction = config.own_data_fraction
@@ -692,13 +695,15 @@ class MPCAgent:
             return None
         k, horizon = self._action_substeps(), config.training.multi_step_horizon
         device = resolve_device(config.training.device, "TrainingConfig.device")
-        sources = []
+        sources, tests = [], []
         for group, phase in ((given, 0), (own, len(given))):
-            data = _trajectories(group, self.control_dt)
+            train = test = _trajectories(group, self.control_dt)
             if block is not None:
-                data = data.holdout_blocks(block, config.validation_every, first_phase=phase)[0]
-            sources.append(WindowSampler(data.subsample(k), horizon, device))
-        return MixedWindowSampler(sources, [1 - fraction, fraction])
+                train, test = train.holdout_blocks(block, config.validation_every, first_phase=phase)
+            sources.append(WindowSampler(train.subsample(k), horizon, device))
+            tests.append(test)
+        shares = [1 - fraction, fraction]
+        return MixedWindowSampler(sources, shares), list(zip(tests, shares, strict=True))
 
     def _fit_value(self, round_index: int, data: Trajectories) -> dict[str, float]:
         """Refit the terminal value on ``data`` (every episode, at the model's step) from the previous round's,

@@ -11,6 +11,7 @@ from __future__ import annotations
 import io
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -30,7 +31,15 @@ from mbrl_gym.models.losses import gaussian_nll, multi_step_loss
 from mbrl_gym.models.metrics import log_likelihood, trajectory_mse
 from mbrl_gym.models.precision import autocast, resolve_precision
 
-__all__ = ["FitResult", "Trainer", "TrainingDivergedError", "WindowSampler", "evaluate_model", "train_model"]
+__all__ = [
+    "FitResult",
+    "Trainer",
+    "TrainingDivergedError",
+    "WindowSampler",
+    "evaluate_model",
+    "train_model",
+    "weighted_metrics",
+]
 
 STATE_FILE = "training_state.pt"
 BEST_FILE = "model.pt"
@@ -103,6 +112,22 @@ def evaluate_model(
     return metrics
 
 
+def weighted_metrics(parts: Sequence[tuple[dict[str, Any], float]]) -> dict[str, Any]:
+    """The weighted mean of ``evaluate_model`` results (weights summing to 1): every error and likelihood,
+    the per-member and per-dimension lists entry by entry; ``trajectory_steps`` the shortest (each set caps its
+    own by its episodes' lengths)."""
+    first = parts[0][0]
+    mixed: dict[str, Any] = {}
+    for key, value in first.items():
+        if key == "trajectory_steps":
+            mixed[key] = min(int(metrics[key]) for metrics, _ in parts)
+        elif isinstance(value, list):
+            mixed[key] = [float(sum(w * metrics[key][i] for metrics, w in parts)) for i in range(len(value))]
+        else:
+            mixed[key] = float(sum(w * metrics[key] for metrics, w in parts))
+    return mixed
+
+
 class Trainer:
     """One training run of an ensemble: built from the data and configs (every check, nothing on disk),
     then ``fit(out_dir)``.
@@ -120,6 +145,11 @@ class Trainer:
         training: the optimisation, validation and seed settings.
         sampler: the training windows (any ``WindowSource``, at the model's step); default a
             ``WindowSampler`` over ``train``.
+        test_shares: validate on each of these held-out sets, the metrics their weighted mean (weights
+            summing to 1), instead of on ``test`` pooled: with a ``MixedWindowSampler`` that gives each
+            data source a share of every batch, the same shares, so that the model kept is the one best on
+            the mixture it is trained for (pooled, a large dataset's test windows outvote a small source's).
+            ``test`` still gives the sizes checked.
         warm_start: a trained ensemble of the same configuration and sizes to continue from (an agent
             retraining on its growing data): its weights, with the statistics of ``train`` taken over
             by ``DynamicsEnsemble.refit_statistics`` (the same predictions). It is validated before
@@ -134,6 +164,7 @@ class Trainer:
         training: TrainingConfig,
         sampler: WindowSource | None = None,
         warm_start: DynamicsEnsemble | None = None,
+        test_shares: Sequence[tuple[Trajectories, float]] | None = None,
     ):
         k = multiple_of(model_config.dt, train.dt)
         if k is None:
@@ -142,6 +173,15 @@ class Trainer:
             raise ValueError("train and test data have different observation or action sizes")
         self.model_config, self.training = model_config, training
         train_k, self.test = train.subsample(k), test.subsample(k)
+        self.test_shares: list[tuple[Trajectories, float]] | None = None
+        if test_shares is not None:
+            weights = np.asarray([w for _, w in test_shares], dtype=np.float64)
+            if len(weights) == 0 or (weights <= 0).any() or abs(weights.sum() - 1.0) > 1e-9:
+                raise ValueError(f"test_shares' weights must be > 0 and sum to 1, got {weights.tolist()}")
+            for part, _ in test_shares:
+                if (part.obs_dim, part.action_dim) != (train.obs_dim, train.action_dim):
+                    raise ValueError("a test_shares set has other observation or action sizes than the training data")
+            self.test_shares = [(part.subsample(k), float(w)) for part, w in test_shares]
         self.device = resolve_device(training.device, "TrainingConfig.device")
         # The order of these draws (global seed, generator, weight init) is part of the reproducible result.
         torch.manual_seed(training.seed)
@@ -285,8 +325,14 @@ class Trainer:
         return multi_step_loss(self.model, obs, act, horizon, noise, self.generator)
 
     def _validate(self, update: int) -> dict[str, Any]:
-        """The test metrics after ``update`` updates (``evaluate_model`` on the held-out episodes)."""
-        return evaluate_model(self.model, self.test, self.training.trajectory_horizon_s, seed=self.training.seed)
+        """The test metrics after ``update`` updates (``evaluate_model`` on the held-out episodes, or the
+        weighted mean over ``test_shares``)."""
+        horizon_s, seed = self.training.trajectory_horizon_s, self.training.seed
+        if self.test_shares is None:
+            return evaluate_model(self.model, self.test, horizon_s, seed=seed)
+        return weighted_metrics(
+            [(evaluate_model(self.model, part, horizon_s, seed=seed), w) for part, w in self.test_shares]
+        )
 
     def _save_checkpoint(self, out: Path, metrics: dict[str, Any], improved: bool) -> None:
         """After a validation: the best model where it improved, then the resumable state and the history."""

@@ -259,17 +259,28 @@ def test_own_data_fraction_gives_the_agents_episodes_their_share_of_each_batch(t
     _, out = trained
     dataset = out / "dataset" / f"mbrl_gym/{TASK}-mpc-agent-v0"
     agent = MPCAgent(TASK, tiny(own_data_fraction=0.5), init_dataset=dataset, verbose=0)
-    assert agent._mixed_sampler(10) is None  # nothing of its own yet: round 0 trains on the dataset alone
+    assert agent._mixture(10) is None  # nothing of its own yet: round 0 trains on the dataset alone
     agent.learn(50)
     assert [e.metadata["round"] for e in agent.episodes] == [0, 0, 0, 1] and len(agent.rounds) == 2
-    sampler = agent._mixed_sampler(10)  # round 1's windows (blocks of 10 steps, one in 5 held out)
-    assert sampler is not None and sampler.counts(512) == [256, 256]
-    # The two sources hold the pooled split's training segments, the dataset's first: only the odds change.
-    train, _ = episodes_data(agent.episodes).holdout_blocks(10, 5)
-    given_train, _ = episodes_data(agent.episodes[:3]).holdout_blocks(10, 5)
-    pooled = torch.cat([source.obs for source in sampler.sources])
+    mixture = agent._mixture(10)  # round 1's windows (blocks of 10 steps, one in 5 held out)
+    assert mixture is not None
+    sampler, test_shares = mixture
+    assert sampler.counts(512) == [256, 256] and [w for _, w in test_shares] == [0.5, 0.5]
+    # The groups hold the pooled split's segments, the dataset's first: only the odds of each group change.
+    train, test = episodes_data(agent.episodes).holdout_blocks(10, 5)
+    given_train, given_test = episodes_data(agent.episodes[:3]).holdout_blocks(10, 5)
     np.testing.assert_array_equal(sampler.sources[0].obs.numpy(), np.concatenate(given_train.observations))
+    pooled = torch.cat([source.obs for source in sampler.sources])
     np.testing.assert_array_equal(pooled.numpy(), np.concatenate(train.observations))
+    np.testing.assert_array_equal(
+        np.concatenate(test_shares[0][0].observations), np.concatenate(given_test.observations)
+    )
+    pooled_test = np.concatenate([o for part, _ in test_shares for o in part.observations])
+    np.testing.assert_array_equal(pooled_test, np.concatenate(test.observations))
+    # Round 1 kept the model best on the two groups' held-out blocks weighted by their shares, not pooled.
+    horizon_s = agent.config.training.trajectory_horizon_s
+    errors = [evaluate_model(agent.model, part, horizon_s)["trajectory_mse"] for part, _ in test_shares]
+    assert agent.rounds[1]["model_trajectory_mse"] == pytest.approx(0.5 * errors[0] + 0.5 * errors[1], rel=1e-5)
     with pytest.raises(ValueError, match="no init_dataset is given"):
         MPCAgent(TASK, tiny(own_data_fraction=0.5), verbose=0)
     with pytest.raises(ValueError, match="strictly between 0 and 1, got 1.0"):

@@ -309,3 +309,22 @@ def test_a_folder_in_use_by_another_training_run_is_refused(data, tmp_path):
     assert not (out / "model.pt").exists()
     train_model(train, test, MODEL, training(), out_dir=out, progress=False)
     assert (out / "model.pt").exists() and not (out / ".lock").exists()
+
+
+def test_test_shares_validate_on_the_weighted_mean_of_each_sets_metrics(data):
+    train, test = data
+    # Two held-out sets from different starts: the oscillator's own test episodes and ones driven twice as hard.
+    hard = type(test)([o * 2 for o in test.observations], [a * 2 for a in test.actions], test.dt)
+    shares = [(test, 0.25), (hard, 0.75)]
+    result = Trainer(train, test, MODEL, training(), test_shares=shares).fit(progress=False)
+    parts = [(evaluate_model(result.model, part, 0.2), w) for part, w in shares]
+    best = result.best
+    expected = 0.25 * parts[0][0]["trajectory_mse"] + 0.75 * parts[1][0]["trajectory_mse"]
+    assert best["trajectory_mse"] == pytest.approx(expected, rel=1e-5)
+    assert best["one_step_mse_members"] == pytest.approx(
+        [0.25 * a + 0.75 * b for a, b in zip(*(p[0]["one_step_mse_members"] for p in parts), strict=True)], rel=1e-5
+    )
+    pooled = evaluate_model(result.model, test, 0.2)["trajectory_mse"]
+    assert best["trajectory_mse"] != pytest.approx(pooled, rel=1e-3)  # not the plain test set's
+    with pytest.raises(ValueError, match="weights must be > 0 and sum to 1"):
+        Trainer(train, test, MODEL, training(), test_shares=[(test, 0.5), (hard, 0.6)])
