@@ -30,6 +30,7 @@ import numpy as np
 import torch
 
 from mbrl_gym.common.stats import percentiles
+from mbrl_gym.data.episode import Episode
 from mbrl_gym.data.loader import DatasetInfo, EpisodeDataset
 from mbrl_gym.data.rollout import record_episode
 from mbrl_gym.envs.dmc_env import make_dmc_env
@@ -187,9 +188,14 @@ def rank_plans(
             )
         env.reset(seed=seed)
         simulator = SimulatorDynamics(env, n_threads=n_threads)
-        model_planner = CEMPlanner(dynamics, config, seed=seed)
-        true_planner = CEMPlanner(simulator, config.replace(precision="fp32", uncertainty_penalty=0.0), seed=seed)
-        obs_var = _observation_variance(dynamics, episodes)
+        ranker = _Ranker(
+            env,
+            dynamics,
+            simulator,
+            CEMPlanner(dynamics, config, seed=seed),
+            CEMPlanner(simulator, config.replace(precision="fp32", uncertainty_penalty=0.0), seed=seed),
+            _observation_variance(dynamics, episodes),
+        )
         lengths = np.array([len(ep) for ep in episodes])
         rng = np.random.default_rng(seed)
         flat = rng.choice(int(lengths.sum()), size=n_states, replace=n_states > lengths.sum())
@@ -198,7 +204,7 @@ def rank_plans(
         for index in flat:
             which = int(np.searchsorted(bounds, index, side="right"))
             step = int(index - (bounds[which] - lengths[which]))
-            rows.append(_rank_at(episodes[which], step, env, simulator, dynamics, model_planner, true_planner, obs_var))
+            rows.append(ranker.rank(episodes[which], step))
     finally:
         env.close()
     return PlanRanking(rows, _summarize(rows))
@@ -267,49 +273,63 @@ def planner_episodes(
     return EpisodeDataset(recorded, info)
 
 
-def _rank_at(episode, step, env, simulator, dynamics, model_planner, true_planner, obs_var) -> StateRanking:  # noqa: ANN001
-    env.set_state(episode.states[step])
-    # The model starts from the observation the planner saw; the simulator from the state behind it
-    # (a restored state's touch sensors can differ from the recorded ones, which came out of a step).
-    observation = episode.observations[step]
-    points = model_planner.sample(model_planner.initial_points())
-    with torch.inference_mode():
-        predicted_rollout = model_planner.rollout(dynamics.start_state(observation), points)
-        true_rollout = true_planner.rollout(simulator.start_state(None), points)
-        predicted, predicted_rewards, valid = model_planner.score_rollout(predicted_rollout)
-        true, true_rewards, true_valid = true_planner.score_rollout(true_rollout)
-    keep = (valid & true_valid).numpy()
-    # The candidates' predicted observations (member mean) against the simulator's at the same times: the
-    # model's error under the planner's actions, which may be far from the data's.
-    predicted_obs = predicted_rollout.observations.double().mean(0).numpy()[keep]  # [N, T_model, O]
-    true_obs = true_rollout.observations[0].double().numpy()[keep]  # [N, T_control, O]
-    # A model step spans whole control steps (a multiple of the data's); a horizon that is not a whole number
-    # of model steps ends its last one past the simulator's, which is then left out.
-    per_model_step = max(1, round(dynamics.dt / simulator.dt))
-    true_obs = true_obs[:, per_model_step - 1 :: per_model_step]
-    compared = min(predicted_obs.shape[1], true_obs.shape[1])
-    predicted_obs, true_obs = predicted_obs[:, :compared], true_obs[:, :compared]
-    squared = (predicted_obs - true_obs) ** 2 / obs_var
-    candidate_mse = float(squared.mean()) if squared.size else float("nan")
-    candidate_mse_last = float(squared[:, -1].mean()) if squared.size else float("nan")
-    predicted, true = predicted.double().numpy(), true.double().numpy()
-    true_per_step = true_rewards.double().mean(1).numpy()
-    rho = spearman(predicted[keep], true[keep]) if keep.sum() > 1 else float("nan")
-    picked = int(np.argmax(np.where(keep, predicted, -np.inf)))
-    best, mean = true_per_step[keep].max(), true_per_step[keep].mean()
-    regret = (best - true_per_step[picked]) / (best - mean) if best > mean else float("nan")
-    return StateRanking(
-        episode=int(episode.id if episode.id is not None else -1),
-        step=step,
-        spearman=rho,
-        regret=float(regret),
-        true_best=float(best),
-        true_picked=float(true_per_step[picked]),
-        true_mean=float(mean),
-        predicted_picked=float(predicted_rewards[picked].double().mean()),
-        candidate_mse=candidate_mse,
-        candidate_mse_last=candidate_mse_last,
-    )
+@dataclass(frozen=True)
+class _Ranker:
+    """What ranking at one state needs: the environment whose state is restored, the model and the simulator
+    with a planner each (the same candidates, each scored its way), and the variance errors are normalised by."""
+
+    env: Any
+    dynamics: Dynamics
+    simulator: SimulatorDynamics
+    model_planner: CEMPlanner
+    true_planner: CEMPlanner
+    obs_var: np.ndarray
+
+    def rank(self, episode: Episode, step: int) -> StateRanking:
+        """The candidates drawn at ``episode``'s step ``step``, ranked by the model and by the simulator."""
+        assert episode.states is not None, "rank_plans checks that every episode stores its states"
+        self.env.set_state(episode.states[step])
+        # The model starts from the observation the planner saw; the simulator from the state behind it
+        # (a restored state's touch sensors can differ from the recorded ones, which came out of a step).
+        observation = episode.observations[step]
+        points = self.model_planner.sample(self.model_planner.initial_points())
+        with torch.inference_mode():
+            predicted_rollout = self.model_planner.rollout(self.dynamics.start_state(observation), points)
+            true_rollout = self.true_planner.rollout(self.simulator.start_state(None), points)
+            predicted, predicted_rewards, valid = self.model_planner.score_rollout(predicted_rollout)
+            true, true_rewards, true_valid = self.true_planner.score_rollout(true_rollout)
+        keep = (valid & true_valid).numpy()
+        # The candidates' predicted observations (member mean) against the simulator's at the same times: the
+        # model's error under the planner's actions, which may be far from the data's.
+        predicted_obs = predicted_rollout.observations.double().mean(0).numpy()[keep]  # [N, T_model, O]
+        true_obs = true_rollout.observations[0].double().numpy()[keep]  # [N, T_control, O]
+        # A model step spans whole control steps (a multiple of the data's); a horizon that is not a whole number
+        # of model steps ends its last one past the simulator's, which is then left out.
+        per_model_step = max(1, round(self.dynamics.dt / self.simulator.dt))
+        true_obs = true_obs[:, per_model_step - 1 :: per_model_step]
+        compared = min(predicted_obs.shape[1], true_obs.shape[1])
+        predicted_obs, true_obs = predicted_obs[:, :compared], true_obs[:, :compared]
+        squared = (predicted_obs - true_obs) ** 2 / self.obs_var
+        candidate_mse = float(squared.mean()) if squared.size else float("nan")
+        candidate_mse_last = float(squared[:, -1].mean()) if squared.size else float("nan")
+        predicted_return, true_return = predicted.double().numpy(), true.double().numpy()
+        true_per_step = true_rewards.double().mean(1).numpy()
+        rho = spearman(predicted_return[keep], true_return[keep]) if keep.sum() > 1 else float("nan")
+        picked = int(np.argmax(np.where(keep, predicted_return, -np.inf)))
+        best, mean = true_per_step[keep].max(), true_per_step[keep].mean()
+        regret = (best - true_per_step[picked]) / (best - mean) if best > mean else float("nan")
+        return StateRanking(
+            episode=int(episode.id if episode.id is not None else -1),
+            step=step,
+            spearman=rho,
+            regret=float(regret),
+            true_best=float(best),
+            true_picked=float(true_per_step[picked]),
+            true_mean=float(mean),
+            predicted_picked=float(predicted_rewards[picked].double().mean()),
+            candidate_mse=candidate_mse,
+            candidate_mse_last=candidate_mse_last,
+        )
 
 
 def _observation_variance(dynamics: Dynamics, episodes: list) -> np.ndarray:

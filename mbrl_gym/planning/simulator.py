@@ -83,8 +83,10 @@ class SimulatorDynamics(Dynamics):
 
     # -- Dynamics ---------------------------------------------------------------------------------
 
-    def start_state(self, observation: np.ndarray) -> np.ndarray:
-        """The bound environment's state; ``observation`` must be the one it currently produces."""
+    def start_state(self, observation: np.ndarray | None) -> np.ndarray:
+        """The bound environment's state; ``observation`` must be the one it currently produces (None: the
+        caller set the state itself and skips the check, as ``rank_plans`` does after restoring a state whose
+        touch sensors differ from the recorded observation's)."""
         current = self.env.observation()
         if observation is not None and not np.allclose(observation, current, rtol=1e-4, atol=1e-4):
             raise ValueError(
