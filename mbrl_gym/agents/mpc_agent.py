@@ -636,7 +636,8 @@ class MPCAgent:
         return MPCPolicy(dynamics, planner, self.control_dt, self.value.terminal_value, seed=seed, env=self.env)
 
     def _fit(self, round_index: int, log_interval: int) -> FitResult:
-        """Train on every episode so far (from the previous round's model where ``warm_start``)."""
+        """Train on every episode so far: round 0 from the ``init_model`` where given, later rounds from the
+        previous round's model where ``warm_start``, each batch mixed by ``own_data_fraction`` where set."""
         config = self.config
         assert config.model is not None and config.training is not None
         data = _trajectories(self.episodes, self.control_dt)
@@ -685,7 +686,9 @@ class MPCAgent:
         agent's and keep the model that ignores them). None where windows are drawn alike.
 
         Each group is split as the pooled data are (``block`` steps, the same phases: the dataset's episodes
-        come first), so the data statistics stay the pooled data's. ``block`` None: nothing held out."""
+        come first), so the data statistics stay the pooled data's. ``block`` None: nothing held out. A group
+        too short to hold out a block at its phases (the agent's first short episode) trains on all of it and
+        the validation is the other group's alone."""
         config = self.config
         assert config.training is not None
         fraction = config.own_data_fraction
@@ -695,15 +698,21 @@ class MPCAgent:
             return None
         k, horizon = self._action_substeps(), config.training.multi_step_horizon
         device = resolve_device(config.training.device, "TrainingConfig.device")
-        sources, tests = [], []
-        for group, phase in ((given, 0), (own, len(given))):
-            train = test = _trajectories(group, self.control_dt)
-            if block is not None:
-                train, test = train.holdout_blocks(block, config.validation_every, first_phase=phase)
-            sources.append(WindowSampler(train.subsample(k), horizon, device))
-            tests.append(test)
         shares = [1 - fraction, fraction]
-        return MixedWindowSampler(sources, shares), list(zip(tests, shares, strict=True))
+        sources, tests = [], []
+        for group, phase, share in ((given, 0, shares[0]), (own, len(given), shares[1])):
+            train = _trajectories(group, self.control_dt)
+            test: Trajectories | None = train
+            if block is not None:
+                try:
+                    train, test = train.holdout_blocks(block, config.validation_every, first_phase=phase)
+                except ValueError:  # episodes too short for a held-out block at their phases: no validation share
+                    test = None
+            sources.append(WindowSampler(train.subsample(k), horizon, device))
+            if test is not None:
+                tests.append((test, share))
+        total = sum(share for _, share in tests)
+        return MixedWindowSampler(sources, shares), [(test, share / total) for test, share in tests]
 
     def _fit_value(self, round_index: int, data: Trajectories) -> dict[str, float]:
         """Refit the terminal value on ``data`` (every episode, at the model's step) from the previous round's,

@@ -553,3 +553,28 @@ def test_project_unit_pairs_fills_the_model_from_the_task_and_needs_a_pair():
     assert config.model.unit_pairs == get_task_spec(TASK).unit_pairs == ((1, 2),)
     with pytest.raises(ValueError, match="reacher-hard observes no angle as a \\(cosine, sine\\) pair"):
         AgentConfig(task="reacher-hard", project_unit_pairs=True)
+
+
+def test_own_data_too_short_for_a_held_out_block_trains_whole_and_the_dataset_validates(trained):
+    _, out = trained
+    dataset = out / "dataset" / f"mbrl_gym/{TASK}-mpc-agent-v0"
+    agent = MPCAgent(TASK, tiny(own_data_fraction=0.25), init_dataset=dataset, verbose=0)
+    short = agent.episodes[0]
+    # A 30-step own episode after 3 given ones holds out block (b + 3) % 5 == 0, b = 2; after 1 it would need b = 4.
+    own = type(short)(
+        observations=short.observations[:31],
+        actions=short.actions[:30],
+        rewards=short.rewards[:30],
+        terminations=short.terminations[:30],
+        truncations=short.truncations[:30],
+        metadata={"round": 1},
+    )
+    agent.episodes = [agent.episodes[0], own]  # after 1 given one
+    mixture = agent._mixture(10)
+    assert mixture is not None
+    sampler, test_shares = mixture
+    assert len(sampler.sources[1].obs) == 31  # all of it trains
+    assert len(test_shares) == 1 and test_shares[0][1] == 1.0  # the dataset's blocks validate alone
+    agent.episodes = [agent.episodes[0]] * 3 + [own]  # after 3 given ones: its block 2 is held out
+    sampler, test_shares = agent._mixture(10)
+    assert [w for _, w in test_shares] == [0.75, 0.25] and len(sampler.sources[1].obs) < 31
