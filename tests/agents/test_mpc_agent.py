@@ -347,6 +347,25 @@ def test_learn_command(tmp_path, capsys):
     assert "another config (agent.seed: 0 -> 1)" in capsys.readouterr().err
 
 
+def test_learn_command_from_a_dataset_and_a_model(trained, tmp_path, capsys):
+    from mbrl_gym.cli import main
+
+    _, out = trained
+    dataset = out / "dataset" / f"mbrl_gym/{TASK}-mpc-agent-v0"
+    init = out / "rounds" / "round_002" / "model"
+    run = tmp_path / "run"
+    args = ["learn", "--task", TASK, "--timesteps", "30", "--time-limit-s", "0.3", "--updates-per-round", "20"]
+    args += ["--init-dataset", str(dataset), "--init-model", str(init), "--own-data-fraction", "0.5"]
+    args += ["--n-particles", "8", "--out", str(run), "--no-progress", "--threads", "1"]
+    assert main(args) == 0
+    record = json.loads((run / "config.json").read_text())
+    assert record["init_model"] == str(init) and record["agent"]["own_data_fraction"] == 0.5
+    assert record["agent"]["model"]["hidden_sizes"] == [32, 32]  # the init model's, not Table 1's
+    history = json.loads((run / "rounds" / "round_000" / "model" / "metrics.json").read_text())["history"]
+    assert history[0]["update"] == 0  # continued from the init model
+    assert "(MPC, model of round 0)" in capsys.readouterr().out
+
+
 def test_one_time_step_sets_the_control_replan_and_model_steps(tmp_path):
     config = tiny(updates_per_round=5).with_time_step(0.02)
     assert config.control_dt == config.model.dt == config.planner.replan_interval_s == config.planner.dynamics_dt
