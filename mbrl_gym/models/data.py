@@ -220,6 +220,14 @@ class WindowSampler:
         return obs, act
 
 
+def checked_shares(shares: Sequence[float], what: str) -> np.ndarray:
+    """``shares`` as an array, checked to be a split: each finite and > 0, summing to 1 (``what`` names them)."""
+    array = np.asarray(shares, dtype=np.float64)
+    if len(array) == 0 or not np.isfinite(array).all() or (array <= 0).any() or abs(array.sum() - 1.0) > 1e-9:
+        raise ValueError(f"{what} must be > 0 and sum to 1, got {array.tolist()}")
+    return array
+
+
 class MixedWindowSampler:
     """Draws a fixed share of every batch from each of several window sources.
 
@@ -238,18 +246,18 @@ class MixedWindowSampler:
     def __init__(self, sources: Sequence[WindowSource], fractions: Sequence[float]):
         if len(sources) != len(fractions) or not sources:
             raise ValueError(f"need one fraction per source, got {len(sources)} sources and {len(fractions)} fractions")
-        shares = np.asarray(fractions, dtype=np.float64)
-        if not np.isfinite(shares).all() or (shares <= 0).any() or abs(shares.sum() - 1.0) > 1e-9:
-            raise ValueError(f"the fractions must be > 0 and sum to 1, got {list(fractions)}")
-        self.sources, self.fractions = list(sources), shares
+        self.sources, self.fractions = list(sources), checked_shares(fractions, "the fractions")
+        self._counts: dict[int, list[int]] = {}  # per batch size: the trainer asks every update for the same one
 
     def counts(self, batch: int) -> list[int]:
         """Windows drawn from each source in a batch of ``batch`` (they sum to ``batch``)."""
-        exact = self.fractions * batch
-        counts = np.floor(exact).astype(int)
-        order = np.argsort(-(exact - counts), kind="stable")
-        counts[order[: batch - int(counts.sum())]] += 1
-        return [int(c) for c in counts]
+        if batch not in self._counts:
+            exact = self.fractions * batch
+            counts = np.floor(exact).astype(int)
+            order = np.argsort(-(exact - counts), kind="stable")
+            counts[order[: batch - int(counts.sum())]] += 1
+            self._counts[batch] = [int(c) for c in counts]
+        return self._counts[batch]
 
     def sample(
         self, n_members: int, batch: int, horizon: int, generator: torch.Generator

@@ -25,7 +25,7 @@ from mbrl_gym.common.run_folder import RunFolder, comparable, config_differences
 from mbrl_gym.common.timesteps import multiple_of
 from mbrl_gym.models.checkpoint import load_model, load_torch_file, save_model
 from mbrl_gym.models.config import ModelConfig, TrainingConfig
-from mbrl_gym.models.data import Trajectories, WindowSampler, WindowSource
+from mbrl_gym.models.data import Trajectories, WindowSampler, WindowSource, checked_shares
 from mbrl_gym.models.ensemble import DynamicsEnsemble
 from mbrl_gym.models.losses import gaussian_nll, multi_step_loss
 from mbrl_gym.models.metrics import log_likelihood, trajectory_mse
@@ -175,9 +175,7 @@ class Trainer:
         train_k, self.test = train.subsample(k), test.subsample(k)
         self.test_shares: list[tuple[Trajectories, float]] | None = None
         if test_shares is not None:
-            weights = np.asarray([w for _, w in test_shares], dtype=np.float64)
-            if len(weights) == 0 or (weights <= 0).any() or abs(weights.sum() - 1.0) > 1e-9:
-                raise ValueError(f"test_shares' weights must be > 0 and sum to 1, got {weights.tolist()}")
+            checked_shares([w for _, w in test_shares], "test_shares' weights")
             for part, _ in test_shares:
                 if (part.obs_dim, part.action_dim) != (train.obs_dim, train.action_dim):
                     raise ValueError("a test_shares set has other observation or action sizes than the training data")
