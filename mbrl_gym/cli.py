@@ -8,6 +8,10 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
+LR_WARMUP_HELP = (
+    "updates over which the learning rate ramps linearly up to its full value (default 0); for a warm start, "
+    "so a fresh Adam does not knock the trained model off its minimum"
+)
 CLIP_LIMITS_HELP = "the model clips predicted limited-joint positions to their range (cartpole's cart, reacher's wrist)"
 UNIT_PAIRS_HELP = (
     "the model keeps predicted (cos, sin) pairs on the unit circle (cartpole's pole, walker's orientations)"
@@ -217,6 +221,7 @@ def _cmd_train_model(args: argparse.Namespace) -> int:
             "device": args.device,
             "precision": args.precision,
             "fused_update": True if args.fused_update else None,
+            "warmup_updates": args.lr_warmup,
         }.items()
         if v is not None
     }
@@ -325,14 +330,17 @@ def _cmd_learn(args: argparse.Namespace) -> int:
         )
     if args.optimism_rounds:
         config = config.replace(uncertainty_penalty_by_round=(-abs(args.optimism),) * args.optimism_rounds)
+    training_fields: dict[str, Any] = {}
     if args.multi_step_horizon is not None:
-        training = config.resolved().training
-        assert training is not None
-        config = config.replace(training=training.replace(multi_step_horizon=args.multi_step_horizon))
+        training_fields["multi_step_horizon"] = args.multi_step_horizon
     if args.keep == "last":
+        training_fields.update(keep="last", patience=None)
+    if args.lr_warmup is not None:
+        training_fields["warmup_updates"] = args.lr_warmup
+    if training_fields:
         training = config.resolved().training
         assert training is not None
-        config = config.replace(training=training.replace(keep="last", patience=None))
+        config = config.replace(training=training.replace(**training_fields))
     if args.step_s is not None:
         if args.control_dt is not None and args.control_dt != args.step_s:
             raise ValueError(
@@ -559,6 +567,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="update arithmetic (default fp32); bf16 pays only on a GPU or a CPU with AMX/AVX512-BF16",
     )
     p.add_argument("--fused-update", action="store_true", help="Adam as one fused kernel per update")
+    p.add_argument("--lr-warmup", type=int, help=LR_WARMUP_HELP)
     p.add_argument("--clip-limits", action="store_true", help=CLIP_LIMITS_HELP)
     p.add_argument("--unit-pairs", action="store_true", help=UNIT_PAIRS_HELP)
     p.add_argument("--threads", type=int, help=THREADS_HELP)
@@ -661,6 +670,7 @@ def build_parser() -> argparse.ArgumentParser:
         default="best",
         help="each round's model: the best validation, stopping early (default), or the final weights of all updates",
     )
+    p.add_argument("--lr-warmup", type=int, help=LR_WARMUP_HELP)
     p.add_argument("--uncertainty-penalty", type=float, help="planner lambda: > 0 pessimistic, < 0 optimistic")
     p.add_argument("--optimism", type=float, default=0.0, help="lambda magnitude of the optimistic first rounds")
     p.add_argument("--optimism-rounds", type=int, default=0, help="MPC rounds planned with -|--optimism|")

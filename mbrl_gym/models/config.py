@@ -139,6 +139,10 @@ class TrainingConfig(JsonConfig):
             trajectory MSE, or ``"last"``, the final weights (validations then only measure; no
             ``patience``). For where a held-out MSE is a poor guide to the planner's reward (the paper
             finds it one) or the test set is small.
+        warmup_updates: the learning rate ramps linearly from ``learning_rate / warmup_updates`` to
+            ``learning_rate`` over the first this many updates (0: full rate from the first). For a warm
+            start: a fresh Adam's first steps move every weight by about ``learning_rate`` whatever its
+            gradient's size, which knocks a trained model off its minimum before the moment estimates settle.
     """
 
     learning_rate: float = 5e-4
@@ -158,6 +162,7 @@ class TrainingConfig(JsonConfig):
     fused_update: bool = False
     patience: int | None = None
     keep: Literal["best", "last"] = "best"
+    warmup_updates: int = 0
 
     def _validate(self) -> None:
         if self.keep == "last" and self.patience is not None:
@@ -190,14 +195,25 @@ class TrainingConfig(JsonConfig):
             raise ValueError(f"TrainingConfig.trajectory_horizon_s must be a positive number of seconds, got {horizon}")
         if self.seed < 0:
             raise ValueError(f"TrainingConfig.seed must be >= 0, got {self.seed}")
+        if self.warmup_updates < 0:
+            raise ValueError(f"TrainingConfig.warmup_updates must be >= 0 (0: no warm-up), got {self.warmup_updates}")
 
     def to_dict(self) -> dict[str, Any]:
-        """The fields as a dict; ``keep`` only where it is not ``"best"`` (it came later), so the records of
-        configs from before it existed (agent and training folders) still match."""
+        """The fields as a dict; ``keep`` and ``warmup_updates`` only where they are not their defaults (they
+        came later), so the records of configs from before they existed (agent and training folders) still
+        match."""
         fields = super().to_dict()
         if fields["keep"] == "best":
             del fields["keep"]
+        if fields["warmup_updates"] == 0:
+            del fields["warmup_updates"]
         return fields
+
+    def learning_rate_at(self, update: int) -> float:
+        """Adam's step size for update ``update`` (0-based): the linear warm-up, then ``learning_rate``."""
+        if update >= self.warmup_updates:
+            return self.learning_rate
+        return self.learning_rate * (update + 1) / self.warmup_updates
 
     def horizon_at(self, update: int) -> int:
         """The multi-step horizon used at update ``update`` (0-based)."""

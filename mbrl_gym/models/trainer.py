@@ -236,15 +236,21 @@ class Trainer:
 
         Args:
             out_dir: where checkpoints and logs go; None keeps everything in memory.
-            meta: what ``save_model`` records with the model (task, dataset, ...); the data's step and
-                the action substeps are added.
+            meta: what ``save_model`` records with the model (task, dataset, ...); the data's step,
+                the action substeps and the training config are added.
             progress: show a tqdm bar.
 
         Raises:
             TrainingDivergedError: the loss became NaN or infinite (the last good ``model.pt`` stays).
             ValueError: ``out_dir`` holds another configuration's run or an unreadable state.
         """
-        self.meta = {**(meta or {}), "data_dt": self.data_dt, "action_substeps": self.action_substeps}
+        # The training config goes with the model, so a model folder says how it was made (not only its state file).
+        self.meta = {
+            **(meta or {}),
+            "data_dt": self.data_dt,
+            "action_substeps": self.action_substeps,
+            "training_config": self.configs["training"],
+        }
         self.progress = progress
         if out_dir is None:
             return self._fit()
@@ -309,6 +315,9 @@ class Trainer:
         loss.backward()
         if self.training.grad_clip > 0:
             torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.training.grad_clip)
+        if self.training.warmup_updates:
+            for group in self.optimizer.param_groups:
+                group["lr"] = self.training.learning_rate_at(self.update)
         self.optimizer.step()
         return loss.item()
 

@@ -328,3 +328,56 @@ def test_test_shares_validate_on_the_weighted_mean_of_each_sets_metrics(data):
     assert best["trajectory_mse"] != pytest.approx(pooled, rel=1e-3)  # not the plain test set's
     with pytest.raises(ValueError, match="weights must be > 0 and sum to 1"):
         Trainer(train, test, MODEL, training(), test_shares=[(test, 0.5), (hard, 0.6)])
+
+
+def test_learning_rate_warmup_ramps_linearly_and_is_recorded_only_when_set():
+    config = training(learning_rate=1e-3, warmup_updates=4)
+    assert [config.learning_rate_at(u) for u in range(6)] == pytest.approx([2.5e-4, 5e-4, 7.5e-4, 1e-3, 1e-3, 1e-3])
+    assert training().learning_rate_at(0) == 3e-3
+    assert config.to_dict()["warmup_updates"] == 4 and "warmup_updates" not in training().to_dict()
+    assert TrainingConfig.from_dict(config.to_dict()) == config
+    with pytest.raises(ValueError, match="warmup_updates must be >= 0"):
+        training(warmup_updates=-1)
+
+
+def test_a_warm_started_adams_first_step_moves_each_weight_by_the_warmed_up_rate(data):
+    # Adam's first step is lr * g / (|g| + eps): about lr for every weight with a gradient, whatever its size,
+    # which is why a trained model is knocked off its minimum by a fresh optimiser at full rate.
+    train, test = data
+    first = train_model(train, test, MODEL, training(n_updates=40, eval_every=20), progress=False)
+    moves = {}
+    for warmup in (0, 10):
+        trainer = Trainer(train, test, MODEL, training(warmup_updates=warmup, seed=1), warm_start=first.model)
+        before = [p.detach().clone() for p in trainer.model.parameters()]
+        trainer._step(1)
+        steps = torch.cat(
+            [(p.detach() - b).abs().flatten() for p, b in zip(trainer.model.parameters(), before, strict=True)]
+        )
+        moves[warmup] = steps[steps > 0]
+    assert moves[0].max().item() == pytest.approx(3e-3, rel=1e-3)
+    assert moves[10].max().item() == pytest.approx(3e-4, rel=1e-3)
+    assert torch.median(moves[0]).item() > 0.9 * 3e-3  # nearly every weight takes the full step
+
+
+def test_a_run_killed_during_the_warmup_resumes_to_the_same_result(data, tmp_path, monkeypatch):
+    train, test = data
+    config = training(warmup_updates=50)
+    full = train_model(train, test, MODEL, config, out_dir=tmp_path / "a", progress=False)
+    calls = {"n": 0}
+    original = trainer_module.WindowSampler.sample
+
+    def crash_after_30(self, *args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] > 30:
+            raise KeyboardInterrupt
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(trainer_module.WindowSampler, "sample", crash_after_30)
+    with pytest.raises(KeyboardInterrupt):
+        train_model(train, test, MODEL, config, out_dir=tmp_path / "b", progress=False)
+    monkeypatch.setattr(trainer_module.WindowSampler, "sample", original)
+    resumed = train_model(train, test, MODEL, config, out_dir=tmp_path / "b", progress=False)
+    for name, value in full.model.state_dict().items():
+        torch.testing.assert_close(resumed.model.state_dict()[name], value)
+    plain = train_model(train, test, MODEL, training(), progress=False)
+    assert not torch.equal(plain.model.state_dict()["hidden.0.weight"], full.model.state_dict()["hidden.0.weight"])
