@@ -1,12 +1,14 @@
-"""Does a warm-started training lose ground in its first updates, and does a learning-rate warm-up keep it?
+"""A trained model trained further on its data: does it lose ground in its first updates, and do a learning-rate
+warm-up or weight averaging change where it goes?
 
 A trained model continues training on its own dataset (the split it was trained and validated on) from a fresh
-Adam, once per warm-up length, with the same seed; the held-out trajectory MSE is measured at update 0 and every
-``--eval-every`` updates after. The model starts at its best validation, so any rise is the cost of restarting the
-optimiser: Adam's first steps move each weight by about the learning rate whatever its gradient.
+Adam, once per arm (``WARMUP:AVERAGING``: ``TrainingConfig.warmup_updates`` and ``weight_averaging``), with the
+same seed; the held-out trajectory MSE is measured at update 0 and every ``--eval-every`` updates after. The model
+starts at its best validation, so a rise is the cost of restarting the optimiser (Adam's first steps move each
+weight by about the learning rate whatever its gradient) or of minibatch noise.
 
 Run:  .venv/bin/python benchmarks/warm_start_benchmark.py --dataset runs/collect/finger-spin-sac-repeat4-seed0 \
-          --model runs/models/finger-spin-det-3x256 [--updates 1000] [--eval-every 100] [--warmups 0 250] \
+          --model runs/models/finger-spin-det-3x256 [--updates 1000] [--eval-every 100] [--arms 0:0 250:0 0:0.99] \
           [--threads 1] [--json out.json]
 """
 
@@ -15,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import statistics
 from pathlib import Path
 
 from mbrl_gym.common.threads import configure_threads
@@ -38,13 +41,23 @@ def continued(train, test, model, training: TrainingConfig) -> list[dict]:
     ]
 
 
+def _arm(text: str) -> tuple[int, float]:
+    warmup, _, averaging = text.partition(":")
+    try:
+        return int(warmup), float(averaging or 0)
+    except ValueError:
+        raise SystemExit(f"--arms takes WARMUP:AVERAGING, e.g. 250:0 or 0:0.99; got {text!r}") from None
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--dataset", required=True, help="the dataset the model was trained on")
     parser.add_argument("--model", required=True, help="a train-model folder or model.pt")
     parser.add_argument("--updates", type=int, default=1000)
     parser.add_argument("--eval-every", type=int, default=100)
-    parser.add_argument("--warmups", type=int, nargs="+", default=[0, 250], help="warm-up lengths, updates")
+    parser.add_argument(
+        "--arms", nargs="+", default=["0:0", "250:0"], help="WARMUP:AVERAGING per arm (warm-up updates, average decay)"
+    )
     parser.add_argument("--seed", type=int, default=1, help="the continued trainings' seed (all alike)")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--json", help="write the histories here")
@@ -59,28 +72,34 @@ def main() -> None:
     else:  # models saved before their training config was recorded with them: Table 1's settings
         print("the model does not record its training config: continuing with the task's Table 1 training settings")
         base = model_preset(episodes.info.task, model.config.kind)[1]
+    arms = {arm: _arm(arm) for arm in args.arms}
     histories = {}
-    for warmup in args.warmups:
+    for arm, (warmup, averaging) in arms.items():
         training = base.replace(
-            n_updates=args.updates, eval_every=args.eval_every, warmup_updates=warmup, seed=args.seed, patience=None
+            n_updates=args.updates,
+            eval_every=args.eval_every,
+            warmup_updates=warmup,
+            weight_averaging=averaging,
+            seed=args.seed,
+            patience=None,
         )
-        histories[warmup] = continued(train, test, model, training)
+        histories[arm] = continued(train, test, model, training)
+    names = {arm: f"warm-up {w}, averaging {a}" for arm, (w, a) in arms.items()}
     print(f"held-out {base.trajectory_horizon_s} s trajectory MSE (normalised) of {args.model} trained further:")
-    print("| update | " + " | ".join(f"warm-up {w}" for w in args.warmups) + " |")
-    print("|---|" + "---|" * len(args.warmups))
-    for i, row in enumerate(histories[args.warmups[0]]):
-        cells = [histories[w][i] for w in args.warmups]
-        text = [f"{c['trajectory_mse']:.4f} (worst member {c['worst_member_trajectory_mse']:.4f})" for c in cells]
+    print("| update | " + " | ".join(names[arm] for arm in arms) + " |")
+    print("|---|" + "---|" * len(arms))
+    for i, row in enumerate(histories[args.arms[0]]):
+        cells = [histories[arm][i] for arm in arms]
+        text = [f"{c['trajectory_mse']:.4f} ({c['worst_member_trajectory_mse']:.3f})" for c in cells]
         print(f"| {row['update']} | " + " | ".join(text) + " |")
-    start = histories[args.warmups[0]][0]["trajectory_mse"]
-    for w in args.warmups:
-        rows = histories[w][1:]
-        peak = max(r["trajectory_mse"] for r in rows)
-        best = min(r["trajectory_mse"] for r in rows)
+    start = histories[args.arms[0]][0]["trajectory_mse"]
+    for arm in arms:
+        rows = histories[arm][1:]
+        values = [r["trajectory_mse"] / start for r in rows]
         first_better = next((r["update"] for r in rows if r["trajectory_mse"] < start), math.nan)
         print(
-            f"warm-up {w}: worst {peak / start:.3f}x the start, best {best / start:.3f}x, "
-            f"first below the start at update {first_better}"
+            f"{names[arm]}: worst {max(values):.3f}x the start, best {min(values):.3f}x, median "
+            f"{statistics.median(values):.3f}x, first below the start at update {first_better}"
         )
     if args.json:
         Path(args.json).write_text(json.dumps({"args": vars(args), "histories": histories}, indent=1))

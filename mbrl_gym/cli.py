@@ -12,6 +12,10 @@ LR_WARMUP_HELP = (
     "updates over which the learning rate ramps linearly up to its full value (default 0); for a warm start, "
     "so a fresh Adam does not knock the trained model off its minimum"
 )
+WEIGHT_AVERAGING_HELP = (
+    "validate and keep a moving average of the weights with this decay per update (default 0: the weights "
+    "themselves; 0.99 averages about the last 100 updates)"
+)
 CLIP_LIMITS_HELP = "the model clips predicted limited-joint positions to their range (cartpole's cart, reacher's wrist)"
 UNIT_PAIRS_HELP = (
     "the model keeps predicted (cos, sin) pairs on the unit circle (cartpole's pole, walker's orientations)"
@@ -222,6 +226,7 @@ def _cmd_train_model(args: argparse.Namespace) -> int:
             "precision": args.precision,
             "fused_update": True if args.fused_update else None,
             "warmup_updates": args.lr_warmup,
+            "weight_averaging": args.weight_averaging,
         }.items()
         if v is not None
     }
@@ -337,6 +342,8 @@ def _cmd_learn(args: argparse.Namespace) -> int:
         training_fields.update(keep="last", patience=None)
     if args.lr_warmup is not None:
         training_fields["warmup_updates"] = args.lr_warmup
+    if args.weight_averaging is not None:
+        training_fields["weight_averaging"] = args.weight_averaging
     if training_fields:
         training = config.resolved().training
         assert training is not None
@@ -568,6 +575,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--fused-update", action="store_true", help="Adam as one fused kernel per update")
     p.add_argument("--lr-warmup", type=int, help=LR_WARMUP_HELP)
+    p.add_argument("--weight-averaging", type=float, help=WEIGHT_AVERAGING_HELP)
     p.add_argument("--clip-limits", action="store_true", help=CLIP_LIMITS_HELP)
     p.add_argument("--unit-pairs", action="store_true", help=UNIT_PAIRS_HELP)
     p.add_argument("--threads", type=int, help=THREADS_HELP)
@@ -671,6 +679,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="each round's model: the best validation, stopping early (default), or the final weights of all updates",
     )
     p.add_argument("--lr-warmup", type=int, help=LR_WARMUP_HELP)
+    p.add_argument("--weight-averaging", type=float, help=WEIGHT_AVERAGING_HELP)
     p.add_argument("--uncertainty-penalty", type=float, help="planner lambda: > 0 pessimistic, < 0 optimistic")
     p.add_argument("--optimism", type=float, default=0.0, help="lambda magnitude of the optimistic first rounds")
     p.add_argument("--optimism-rounds", type=int, default=0, help="MPC rounds planned with -|--optimism|")

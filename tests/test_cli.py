@@ -60,11 +60,27 @@ def test_a_task_without_a_preset_runs_collect_train_evaluate_with_no_step_flags(
     meta = json.loads((tmp_path / "model" / "model.json").read_text())  # the checkpoint's readable metadata
     assert meta["model_config"]["dt"] == pytest.approx(0.02) and meta["meta"]["action_substeps"] == 1
     assert "position_limits" not in meta["model_config"] and "unit_pairs" not in meta["model_config"]
-    assert main([*train, "--unit-pairs", "--lr-warmup", "5", "--out", str(tmp_path / "paired"), *fast]) == 0
+    assert (
+        main(
+            [
+                *train,
+                "--unit-pairs",
+                "--lr-warmup",
+                "5",
+                "--weight-averaging",
+                "0.9",
+                "--out",
+                str(tmp_path / "paired"),
+                *fast,
+            ]
+        )
+        == 0
+    )
     paired = json.loads((tmp_path / "paired" / "model.json").read_text())
     assert paired["model_config"]["unit_pairs"] == [[0, 1]]  # the pendulum's (cos, sin)
     assert (
         paired["meta"]["training_config"]["warmup_updates"] == 5
+        and paired["meta"]["training_config"]["weight_averaging"] == 0.9
         and "warmup_updates" not in meta["meta"]["training_config"]
     )
     # The pendulum is observed by (cos, sin): no limited joint to clip, said before anything is trained.

@@ -143,6 +143,11 @@ class TrainingConfig(JsonConfig):
             ``learning_rate`` over the first this many updates (0: full rate from the first). For a warm
             start: a fresh Adam's first steps move every weight by about ``learning_rate`` whatever its
             gradient's size, which knocks a trained model off its minimum before the moment estimates settle.
+        weight_averaging: validate, keep and return an exponential moving average of the weights instead of
+            the last update's, ``average <- weight_averaging * average + (1 - weight_averaging) * weights``
+            after every update (0: the weights themselves; 0.99 averages over about the last 100 updates).
+            Minibatch noise moves the raw weights' held-out error by a few percent from one validation to
+            the next; the average smooths it, so the best validation picks less by chance.
     """
 
     learning_rate: float = 5e-4
@@ -163,6 +168,7 @@ class TrainingConfig(JsonConfig):
     patience: int | None = None
     keep: Literal["best", "last"] = "best"
     warmup_updates: int = 0
+    weight_averaging: float = 0.0
 
     def _validate(self) -> None:
         if self.keep == "last" and self.patience is not None:
@@ -197,16 +203,20 @@ class TrainingConfig(JsonConfig):
             raise ValueError(f"TrainingConfig.seed must be >= 0, got {self.seed}")
         if self.warmup_updates < 0:
             raise ValueError(f"TrainingConfig.warmup_updates must be >= 0 (0: no warm-up), got {self.warmup_updates}")
+        if not 0 <= self.weight_averaging < 1:
+            raise ValueError(
+                "TrainingConfig.weight_averaging is the moving average's decay per update, in [0, 1) (0: no "
+                f"averaging; 0.99: about the last 100 updates), got {self.weight_averaging}"
+            )
 
     def to_dict(self) -> dict[str, Any]:
-        """The fields as a dict; ``keep`` and ``warmup_updates`` only where they are not their defaults (they
-        came later), so the records of configs from before they existed (agent and training folders) still
-        match."""
+        """The fields as a dict; ``keep``, ``warmup_updates`` and ``weight_averaging`` only where they are not
+        their defaults (they came later), so the records of configs from before they existed (agent and
+        training folders) still match."""
         fields = super().to_dict()
-        if fields["keep"] == "best":
-            del fields["keep"]
-        if fields["warmup_updates"] == 0:
-            del fields["warmup_updates"]
+        for name, default in (("keep", "best"), ("warmup_updates", 0), ("weight_averaging", 0.0)):
+            if fields[name] == default:
+                del fields[name]
         return fields
 
     def learning_rate_at(self, update: int) -> float:

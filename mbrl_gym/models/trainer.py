@@ -201,6 +201,13 @@ class Trainer:
             self.model.load_state_dict(warm_start.state_dict())
             self.model.refit_statistics(*train_k.transitions())
         self.model.to(self.device).train()
+        # With weight averaging the averaged copy is what is validated, kept and returned; it starts where the
+        # model does (a warm start's weights, or the initialisation).
+        self.averaged: DynamicsEnsemble | None = None
+        if training.weight_averaging > 0:
+            self.averaged = DynamicsEnsemble(model_config, train.obs_dim, train.action_dim).to(self.device)
+            self.averaged.load_state_dict(self.model.state_dict())
+            self.averaged.eval()
         # Resolved once here and kept in the training state, so a resumed "auto" run keeps its arithmetic.
         self.precision = resolve_precision(training.precision, self.device, model_config.hidden_sizes)
         self.optimizer = torch.optim.Adam(
@@ -319,6 +326,10 @@ class Trainer:
             for group in self.optimizer.param_groups:
                 group["lr"] = self.training.learning_rate_at(self.update)
         self.optimizer.step()
+        if self.averaged is not None:
+            with torch.no_grad():
+                for average, weight in zip(self.averaged.parameters(), self.model.parameters(), strict=True):
+                    average.lerp_(weight, 1.0 - self.training.weight_averaging)
         return loss.item()
 
     # -- hooks -----------------------------------------------------------------------------------
@@ -334,11 +345,11 @@ class Trainer:
     def _validate(self, update: int) -> dict[str, Any]:
         """The test metrics after ``update`` updates (``evaluate_model`` on the held-out episodes, or the
         weighted mean over ``test_shares``)."""
-        horizon_s, seed = self.training.trajectory_horizon_s, self.training.seed
+        horizon_s, seed, model = self.training.trajectory_horizon_s, self.training.seed, self._kept_model()
         if self.test_shares is None:
-            return evaluate_model(self.model, self.test, horizon_s, seed=seed)
+            return evaluate_model(model, self.test, horizon_s, seed=seed)
         return weighted_metrics(
-            [(evaluate_model(self.model, part, horizon_s, seed=seed), w) for part, w in self.test_shares]
+            [(evaluate_model(model, part, horizon_s, seed=seed), w) for part, w in self.test_shares]
         )
 
     def _save_checkpoint(self, out: Path, metrics: dict[str, Any], improved: bool) -> None:
@@ -352,6 +363,7 @@ class Trainer:
             "configs": self.configs,
             "model": self.model.state_dict(),
             "optimizer": self.optimizer.state_dict(),
+            "averaged": None if self.averaged is None else self.averaged.state_dict(),
             "generator": self.generator.get_state(),
             "precision": self.precision,
             "update": self.update,
@@ -386,6 +398,8 @@ class Trainer:
             )
         self.model.load_state_dict(state["model"])
         self.optimizer.load_state_dict(state["optimizer"])
+        if self.averaged is not None:
+            self.averaged.load_state_dict(state["averaged"])
         generator_state = state["generator"]
         self.generator.set_state(
             generator_state.to(self.generator.device) if self.device.type == "cuda" else generator_state
@@ -446,8 +460,12 @@ class Trainer:
             )
         return writer, bar
 
+    def _kept_model(self) -> DynamicsEnsemble:
+        """The weights a validation measures and a kept model takes: the moving average where there is one."""
+        return self.model if self.averaged is None else self.averaged
+
     def _state_copy(self) -> dict[str, torch.Tensor]:
-        return {name: value.detach().clone() for name, value in self.model.state_dict().items()}
+        return {name: value.detach().clone() for name, value in self._kept_model().state_dict().items()}
 
 
 def train_model(

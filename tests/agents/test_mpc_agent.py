@@ -356,11 +356,24 @@ def test_learn_command_from_a_dataset_and_a_model(trained, tmp_path, capsys):
     run = tmp_path / "run"
     args = ["learn", "--task", TASK, "--timesteps", "30", "--time-limit-s", "0.3", "--updates-per-round", "20"]
     args += ["--init-dataset", str(dataset), "--init-model", str(init), "--own-data-fraction", "0.5"]
-    args += ["--lr-warmup", "10", "--n-particles", "8", "--out", str(run), "--no-progress", "--threads", "1"]
+    args += [
+        "--lr-warmup",
+        "10",
+        "--weight-averaging",
+        "0.9",
+        "--n-particles",
+        "8",
+        "--out",
+        str(run),
+        "--no-progress",
+        "--threads",
+        "1",
+    ]
     assert main(args) == 0
     record = json.loads((run / "config.json").read_text())
     assert record["init_model"] == str(init) and record["agent"]["own_data_fraction"] == 0.5
     assert record["agent"]["training"]["warmup_updates"] == 10
+    assert record["agent"]["training"]["weight_averaging"] == 0.9
     assert record["agent"]["model"]["hidden_sizes"] == [32, 32]  # the init model's, not Table 1's
     history = json.loads((run / "rounds" / "round_000" / "model" / "metrics.json").read_text())["history"]
     assert history[0]["update"] == 0  # continued from the init model

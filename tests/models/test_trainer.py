@@ -381,3 +381,61 @@ def test_a_run_killed_during_the_warmup_resumes_to_the_same_result(data, tmp_pat
         torch.testing.assert_close(resumed.model.state_dict()[name], value)
     plain = train_model(train, test, MODEL, training(), progress=False)
     assert not torch.equal(plain.model.state_dict()["hidden.0.weight"], full.model.state_dict()["hidden.0.weight"])
+
+
+def test_weight_averaging_keeps_the_moving_average_of_the_weights(data):
+    # The average after each update, computed here from the raw weights the optimiser produced.
+    train, test = data
+    decay = 0.8
+    trainer = Trainer(train, test, MODEL, training(n_updates=5, eval_every=5, weight_averaging=decay))
+    expected = [p.detach().clone() for p in trainer.model.parameters()]
+    for _ in range(5):
+        trainer._step(1)
+        expected = [
+            decay * e + (1 - decay) * p.detach() for e, p in zip(expected, trainer.model.parameters(), strict=True)
+        ]
+    assert trainer.averaged is not None
+    for average, value in zip(trainer.averaged.parameters(), expected, strict=True):
+        torch.testing.assert_close(average, value)
+    # What is validated and kept is the average, not the raw weights.
+    metrics = trainer._validate(5)
+    assert metrics["trajectory_mse"] == pytest.approx(evaluate_model(trainer.averaged, test, 0.2)["trajectory_mse"])
+    assert metrics["trajectory_mse"] != pytest.approx(evaluate_model(trainer.model, test, 0.2)["trajectory_mse"])
+
+
+def test_weight_averaging_returns_and_saves_the_average_and_resumes_to_the_same_result(data, tmp_path, monkeypatch):
+    train, test = data
+    config = training(weight_averaging=0.9, keep="last")
+    full = train_model(train, test, MODEL, config, out_dir=tmp_path / "a", progress=False)
+    saved = load_model(tmp_path / "a")[0]
+    for name, value in full.model.state_dict().items():
+        torch.testing.assert_close(saved.state_dict()[name], value)
+    calls = {"n": 0}
+    original = trainer_module.WindowSampler.sample
+
+    def crash_after_30(self, *args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] > 30:
+            raise KeyboardInterrupt
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(trainer_module.WindowSampler, "sample", crash_after_30)
+    with pytest.raises(KeyboardInterrupt):
+        train_model(train, test, MODEL, config, out_dir=tmp_path / "b", progress=False)
+    monkeypatch.setattr(trainer_module.WindowSampler, "sample", original)
+    resumed = train_model(train, test, MODEL, config, out_dir=tmp_path / "b", progress=False)
+    for name, value in full.model.state_dict().items():
+        torch.testing.assert_close(resumed.model.state_dict()[name], value)
+    raw = train_model(train, test, MODEL, training(keep="last"), progress=False)  # same seed, same raw path
+    assert not torch.equal(raw.model.state_dict()["head.weight"], full.model.state_dict()["head.weight"])
+    with pytest.raises(ValueError, match=r"weight_averaging is the moving average's decay per update, in \[0, 1\)"):
+        training(weight_averaging=1.0)
+    assert "weight_averaging" not in training().to_dict() and config.to_dict()["weight_averaging"] == 0.9
+
+
+def test_a_warm_started_average_starts_at_the_warm_start(data):
+    train, test = data
+    first = train_model(train, test, MODEL, training(n_updates=40, eval_every=20), progress=False)
+    trainer = Trainer(train, test, MODEL, training(weight_averaging=0.99), warm_start=first.model)
+    start = trainer._validate(0)["trajectory_mse"]
+    assert start == pytest.approx(evaluate_model(trainer.model, test, 0.2)["trajectory_mse"], rel=1e-6)
