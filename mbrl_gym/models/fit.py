@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
+from mbrl_gym.common.timesteps import multiple_of
 from mbrl_gym.envs.task_spec import get_task_spec
 from mbrl_gym.models.config import MODEL_PRESETS, ModelKind, model_preset
 from mbrl_gym.models.data import Trajectories
@@ -57,6 +59,16 @@ def train_from_dataset(
         model_overrides["unit_pairs"] = spec.require_unit_pairs("project_unit_pairs")
     model_config = model_config.replace(**model_overrides)
     training = training.replace(**(training_overrides or {}))
+    data_dt = episodes.info.control_dt
+    if "dt" not in model_overrides and data_dt is not None and multiple_of(model_config.dt, data_dt) is None:
+        # Table 1's step assumes data at the physics step; say which steps this dataset allows.
+        below, above = math.floor(model_config.dt / data_dt) * data_dt, math.ceil(model_config.dt / data_dt) * data_dt
+        nearest = " or ".join(f"{step:.6g} s" for step in (below, above) if step > 0)
+        raise ValueError(
+            f"{spec.name}'s {kind} model steps every {model_config.dt:g} s (Table 1), not a whole multiple of dataset "
+            f"{episodes.info.dataset_id}'s control step {data_dt:g} s: give the model a step the data allow "
+            f"(train-model --dt, model_overrides['dt']), e.g. {nearest}"
+        )
     episodes.check_compatible(spec, control_dt=model_config.dt)
     train, test = episodes.split()
     for part, name in ((train, "training"), (test, "test")):

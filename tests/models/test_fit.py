@@ -52,6 +52,13 @@ def test_model_step_must_be_a_multiple_of_the_data_step(dataset):
         )
 
 
+def test_a_table_1_step_the_data_do_not_allow_names_the_steps_they_do(dataset):
+    # cartpole's Table 1 model steps every 0.01 s; this dataset records every 0.05 s.
+    small = {k: v for k, v in SMALL_MODEL.items() if k != "dt"}
+    with pytest.raises(ValueError, match=r"model steps every 0.01 s \(Table 1\).*train-model --dt.*e\.g\. 0\.05 s$"):
+        train_from_dataset(dataset, model_overrides=small, training_overrides=SMALL_TRAINING, progress=False)
+
+
 def test_train_model_command(dataset, tmp_path, capsys):
     args = [
         "train-model",
