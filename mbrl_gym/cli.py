@@ -9,8 +9,7 @@ from collections.abc import Sequence
 from typing import Any
 
 LR_WARMUP_HELP = (
-    "updates over which the learning rate ramps linearly up to its full value (default 0); for a warm start, "
-    "so a fresh Adam does not knock the trained model off its minimum"
+    "updates over which the learning rate ramps linearly up to its full value (default 0: full from the first)"
 )
 WEIGHT_AVERAGING_HELP = (
     "validate and keep a moving average of the weights with this decay per update (default 0: the weights "

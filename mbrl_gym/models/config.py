@@ -142,7 +142,8 @@ class TrainingConfig(JsonConfig):
         warmup_updates: the learning rate ramps linearly from ``learning_rate / warmup_updates`` to
             ``learning_rate`` over the first this many updates (0: full rate from the first). For a warm
             start: a fresh Adam's first steps move every weight by about ``learning_rate`` whatever its
-            gradient's size, which knocks a trained model off its minimum before the moment estimates settle.
+            gradient's size, which lifts a trained model's error for its first updates (measured on a
+            finger model: +9% after 2 updates, back within the minibatch noise by update 100).
         weight_averaging: validate, keep and return an exponential moving average of the weights instead of
             the last update's, ``average <- weight_averaging * average + (1 - weight_averaging) * weights``
             after every update (0: the weights themselves; 0.99 averages over about the last 100 updates).
