@@ -1,3 +1,4 @@
+import contextlib
 import math
 import subprocess
 
@@ -25,6 +26,25 @@ MODEL = ModelConfig(hidden_sizes=(32, 32), n_members=3, dt=0.01)
 def training(**kw):
     base = dict(n_updates=60, eval_every=20, batch_size=64, learning_rate=3e-3, trajectory_horizon_s=0.2)
     return TrainingConfig(**{**base, **kw})
+
+
+@contextlib.contextmanager
+def interrupted_after(monkeypatch, n_batches):
+    """Training is killed (KeyboardInterrupt) when it draws batch ``n_batches + 1``; undone on leaving."""
+    calls = {"n": 0}
+    original = trainer_module.WindowSampler.sample
+
+    def crash(self, *args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] > n_batches:
+            raise KeyboardInterrupt
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(trainer_module.WindowSampler, "sample", crash)
+    try:
+        yield
+    finally:
+        monkeypatch.setattr(trainer_module.WindowSampler, "sample", original)
 
 
 @pytest.fixture(scope="module")
@@ -97,19 +117,8 @@ def test_killed_training_resumes_to_the_same_result(data, tmp_path, monkeypatch)
     train, test = data
     full = train_model(train, test, MODEL, training(), out_dir=tmp_path / "a", progress=False)
 
-    calls = {"n": 0}
-    original = trainer_module.WindowSampler.sample
-
-    def crash_after_30(self, *args, **kwargs):
-        calls["n"] += 1
-        if calls["n"] > 30:
-            raise KeyboardInterrupt
-        return original(self, *args, **kwargs)
-
-    monkeypatch.setattr(trainer_module.WindowSampler, "sample", crash_after_30)
-    with pytest.raises(KeyboardInterrupt):
+    with interrupted_after(monkeypatch, 30), pytest.raises(KeyboardInterrupt):
         train_model(train, test, MODEL, training(), out_dir=tmp_path / "b", progress=False)
-    monkeypatch.setattr(trainer_module.WindowSampler, "sample", original)
     resumed = train_model(train, test, MODEL, training(), out_dir=tmp_path / "b", progress=False)
     assert [h["update"] for h in resumed.history] == [20, 40, 60]
     for name, value in full.model.state_dict().items():
@@ -363,19 +372,8 @@ def test_a_run_killed_during_the_warmup_resumes_to_the_same_result(data, tmp_pat
     train, test = data
     config = training(warmup_updates=50)
     full = train_model(train, test, MODEL, config, out_dir=tmp_path / "a", progress=False)
-    calls = {"n": 0}
-    original = trainer_module.WindowSampler.sample
-
-    def crash_after_30(self, *args, **kwargs):
-        calls["n"] += 1
-        if calls["n"] > 30:
-            raise KeyboardInterrupt
-        return original(self, *args, **kwargs)
-
-    monkeypatch.setattr(trainer_module.WindowSampler, "sample", crash_after_30)
-    with pytest.raises(KeyboardInterrupt):
+    with interrupted_after(monkeypatch, 30), pytest.raises(KeyboardInterrupt):
         train_model(train, test, MODEL, config, out_dir=tmp_path / "b", progress=False)
-    monkeypatch.setattr(trainer_module.WindowSampler, "sample", original)
     resumed = train_model(train, test, MODEL, config, out_dir=tmp_path / "b", progress=False)
     for name, value in full.model.state_dict().items():
         torch.testing.assert_close(resumed.model.state_dict()[name], value)
@@ -410,19 +408,8 @@ def test_weight_averaging_returns_and_saves_the_average_and_resumes_to_the_same_
     saved = load_model(tmp_path / "a")[0]
     for name, value in full.model.state_dict().items():
         torch.testing.assert_close(saved.state_dict()[name], value)
-    calls = {"n": 0}
-    original = trainer_module.WindowSampler.sample
-
-    def crash_after_30(self, *args, **kwargs):
-        calls["n"] += 1
-        if calls["n"] > 30:
-            raise KeyboardInterrupt
-        return original(self, *args, **kwargs)
-
-    monkeypatch.setattr(trainer_module.WindowSampler, "sample", crash_after_30)
-    with pytest.raises(KeyboardInterrupt):
+    with interrupted_after(monkeypatch, 30), pytest.raises(KeyboardInterrupt):
         train_model(train, test, MODEL, config, out_dir=tmp_path / "b", progress=False)
-    monkeypatch.setattr(trainer_module.WindowSampler, "sample", original)
     resumed = train_model(train, test, MODEL, config, out_dir=tmp_path / "b", progress=False)
     for name, value in full.model.state_dict().items():
         torch.testing.assert_close(resumed.model.state_dict()[name], value)
