@@ -8,10 +8,11 @@ from pathlib import Path
 
 import pytest
 
-from mbrl_gym.data import CollectConfig, collect
+from mbrl_gym.data import collect
 from mbrl_gym.data.loader import load_episodes
 from mbrl_gym.models import Trajectories, evaluate_model, load_model
 from mbrl_gym.models.fit import train_from_dataset
+from tests.data.conftest import tiny_config
 
 _PATH = Path(__file__).resolve().parents[2] / "benchmarks" / "warm_start_benchmark.py"
 _SPEC = importlib.util.spec_from_file_location("warm_start_benchmark", _PATH)
@@ -20,17 +21,7 @@ _SPEC.loader.exec_module(bench)
 
 
 def test_every_arm_starts_from_the_models_own_held_out_error(tmp_path, monkeypatch, capsys):
-    config = CollectConfig(
-        task="cartpole-swingup",
-        algo="sac",
-        total_timesteps=60,
-        n_snapshots=2,
-        episodes_per_snapshot=3,
-        control_dt=0.05,
-        time_limit_s=1.0,
-        seed=0,
-        hyperparams={"learning_starts": 20, "batch_size": 16, "policy_kwargs": {"net_arch": [16, 16]}},
-    )
+    config = tiny_config(time_limit_s=1.0, log_transitions=False)  # 20-step episodes: 0.5 s windows fit
     collect(config, tmp_path / "data", progress=False, log=None)
     train_from_dataset(
         tmp_path / "data",
