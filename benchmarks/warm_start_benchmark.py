@@ -15,11 +15,11 @@ Run:  .venv/bin/python benchmarks/warm_start_benchmark.py --dataset runs/collect
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import statistics
 from pathlib import Path
 
+from mbrl_gym.common.io import atomic_write_json
 from mbrl_gym.common.threads import configure_threads
 from mbrl_gym.data.loader import load_episodes
 from mbrl_gym.models import load_model
@@ -102,7 +102,7 @@ def main() -> None:
             f"{statistics.median(values):.3f}x, first below the start at update {first_better}"
         )
     if args.json:
-        Path(args.json).write_text(json.dumps({"args": vars(args), "histories": histories}, indent=1))
+        atomic_write_json(Path(args.json), {"args": vars(args), "histories": histories})
 
 
 if __name__ == "__main__":
