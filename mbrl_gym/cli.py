@@ -266,7 +266,20 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
         if not sep or not task or not path:
             raise ValueError(f"--dataset takes TASK=PATH, got {item!r}")
         datasets[task] = path
-    config = get_experiment(args.name, quick=args.quick, tasks=args.tasks, seeds=args.seeds, datasets=datasets)
+    training_overrides = {
+        k: v for k, v in {"n_updates": args.updates, "eval_every": args.eval_every}.items() if v is not None
+    }
+    config = get_experiment(
+        args.name,
+        quick=args.quick,
+        tasks=args.tasks,
+        seeds=args.seeds,
+        datasets=datasets,
+        episodes=args.episodes,
+        time_limit_s=args.time_limit_s,
+        model_overrides={"hidden_sizes": tuple(args.hidden)} if args.hidden else None,
+        training_overrides=training_overrides,
+    )
     if args.workers < 1:
         raise ValueError(f"--workers must be a positive number of processes, got {args.workers}")
     out = _check_out(args.out or f"runs/experiments/{args.name}" + ("-quick" if args.quick else ""))
@@ -637,6 +650,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--out", help="results folder (default runs/experiments/<name>[-quick]); reruns skip finished runs")
     p.add_argument("--dataset", action="append", metavar="TASK=PATH", help="use this collection for TASK")
+    # A stated size between --quick and the paper's; a variant's own overrides still win (multi-step keeps its H).
+    p.add_argument("--episodes", type=int, help="evaluation episodes per run instead of the study's")
+    p.add_argument("--time-limit-s", type=float, help="evaluation episode length in s (default: dm_control's)")
+    p.add_argument("--updates", type=int, help="gradient updates per model instead of Table 1's")
+    p.add_argument("--eval-every", type=int, help="updates between validations and checkpoints")
+    p.add_argument("--hidden", type=int, nargs="+", help="hidden layer widths of every model, e.g. 256 256")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_experiment)
 

@@ -380,8 +380,13 @@ def get_experiment(
     tasks: Sequence[str] | None = None,
     seeds: Sequence[int] | None = None,
     datasets: dict[str, str] | None = None,
+    episodes: int | None = None,
+    time_limit_s: float | None = None,
+    model_overrides: dict[str, Any] | None = None,
+    training_overrides: dict[str, Any] | None = None,
+    planner_overrides: dict[str, Any] | None = None,
 ) -> ExperimentConfig:
-    """The named study at full or ``quick`` size.
+    """The named study at full or ``quick`` size, or at a size of your own between them.
 
     Args:
         name: one of ``experiment_names``.
@@ -389,6 +394,11 @@ def get_experiment(
         tasks: plan on these tasks instead of the study's (e.g. only ``["cartpole-swingup"]``).
         seeds: these seeds instead of the study's.
         datasets: task -> existing collection folder, over the study's datasets.
+        episodes: evaluation episodes per run instead of the study's.
+        time_limit_s: evaluation episode length in seconds instead of the study's (dm_control's full episode).
+        model_overrides, training_overrides, planner_overrides: fields over the study's experiment-wide
+            overrides (e.g. ``{"n_updates": 5000}``); a variant's own overrides still win, so a study keeps
+            what it varies (the multi-step study's ``multi_step_horizon``).
     """
     builder = EXPERIMENTS.get(name)
     if builder is None:
@@ -407,4 +417,15 @@ def get_experiment(
         changes["seeds"] = tuple(int(s) for s in seeds)
     if datasets:
         changes["datasets"] = {**config.datasets, **datasets}
+    if episodes is not None:
+        changes["episodes"] = episodes
+    if time_limit_s is not None:
+        changes["time_limit_s"] = time_limit_s
+    for field, overrides in (
+        ("model_overrides", model_overrides),
+        ("training_overrides", training_overrides),
+        ("planner_overrides", planner_overrides),
+    ):
+        if overrides:
+            changes[field] = {**getattr(config, field), **overrides}
     return config.replace(**changes) if changes else config

@@ -55,3 +55,39 @@ def test_given_dataset_must_exist(tmp_path):
     config = get_experiment("det-vs-sto", quick=True, datasets={"cartpole-swingup": str(tmp_path / "missing")})
     with pytest.raises(FileNotFoundError, match="missing"):
         expand(config, tmp_path)
+
+
+def test_a_stated_size_between_quick_and_full(tmp_path):
+    """The multi-step study at a reduced size: the size reaches every model and evaluation, the variants' H stays."""
+    sized = get_experiment(
+        "multi-step",
+        tasks=["ball_in_cup-catch"],
+        seeds=[0, 1, 2],
+        episodes=2,
+        time_limit_s=10.0,
+        model_overrides={"hidden_sizes": (64, 64)},
+        training_overrides={"n_updates": 5000, "eval_every": 1000},
+    )
+    assert sized.quick is False and sized.episodes == 2 and sized.time_limit_s == 10.0
+    plan = expand(sized, tmp_path / "out")
+    assert len(plan.runs) == 5 * 3 and len(plan.trains) == 5 * 3  # H in {1, 3, 5, 10, 20} x 3 seeds
+    horizons = sorted({t.training["multi_step_horizon"] for t in plan.trains.values()})
+    assert horizons == [1, 3, 5, 10, 20]
+    for train in plan.trains.values():
+        assert train.model["hidden_sizes"] == [64, 64] and train.model["dt"] == 0.04  # Table 1's step kept
+        assert train.training["n_updates"] == 5000 and train.training["eval_every"] == 1000
+    assert {(r.evaluation["episodes"], r.evaluation["time_limit_s"]) for r in plan.runs} == {(2, 10.0)}
+    # Another size is another model: a rerun at a new size cannot pick up the old size's checkpoints.
+    full = expand(get_experiment("multi-step", tasks=["ball_in_cup-catch"], seeds=[0, 1, 2]), tmp_path / "out")
+    assert not set(full.trains) & set(plan.trains)
+    assert {r.run_id for r in full.runs} == {r.run_id for r in plan.runs}
+    assert not {r.config_hash for r in full.runs} & {r.config_hash for r in plan.runs}
+
+
+def test_a_stated_size_is_checked_like_the_study():
+    with pytest.raises(ValueError, match="episodes must be a positive integer"):
+        get_experiment("multi-step", episodes=0)
+    with pytest.raises(ValueError, match="n_updates must be >= 1"):
+        get_experiment("multi-step", training_overrides={"n_updates": 0})
+    with pytest.raises(ValueError, match="hidden_size"):
+        get_experiment("multi-step", model_overrides={"hidden_size": (64,)})
