@@ -2,11 +2,12 @@
 
 from mbrl_gym.evaluation.episodes import EpisodeResult, run_episode, summarize
 from mbrl_gym.evaluation.ranking import PlanRanking, StateRanking, planner_episodes, rank_plans
-from mbrl_gym.evaluation.runner import EvaluationConfig, evaluate, finished_episodes
+from mbrl_gym.evaluation.runner import EvaluationConfig, episode_trajectories, evaluate, finished_episodes
 
 __all__ = [
     "EpisodeResult",
     "EvaluationConfig",
+    "episode_trajectories",
     "PlanRanking",
     "StateRanking",
     "evaluate",

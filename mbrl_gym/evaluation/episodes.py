@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
 from mbrl_gym.common.stats import percentiles
+from mbrl_gym.data.episode import Episode
 from mbrl_gym.planning.mpc_policy import MPCPolicy
 
 
@@ -25,6 +26,9 @@ class EpisodeResult:
         wall_s: wall time of the episode.
         replan_time_s: median wall time per replan.
         reward_discrepancy: per step, predicted minus observed reward (the paper's Fig. 6).
+        trajectory: what happened, where ``run_episode`` was asked to keep it: the observations, actions,
+            rewards and dm_control's rewards (``infos["task_reward"]``) as an ``Episode``; not part of
+            ``to_dict`` (an evaluation folder stores it beside the record, as an ``.npz``).
     """
 
     seed: int
@@ -34,31 +38,55 @@ class EpisodeResult:
     wall_s: float
     replan_time_s: float
     reward_discrepancy: list[float] = field(default_factory=list, repr=False)
+    trajectory: Episode | None = field(default=None, repr=False, compare=False)
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        record = asdict(replace(self, trajectory=None))
+        del record["trajectory"]
+        return record
 
 
-def run_episode(env: gym.Env, policy: MPCPolicy, seed: int, progress: Any = None) -> EpisodeResult:
-    """Run one episode of ``policy`` on ``env`` from ``reset(seed=seed)``."""
+def run_episode(
+    env: gym.Env, policy: MPCPolicy, seed: int, progress: Any = None, keep_trajectory: bool = False
+) -> EpisodeResult:
+    """Run one episode of ``policy`` on ``env`` from ``reset(seed=seed)``; with ``keep_trajectory``, the
+    result's ``trajectory`` holds what the policy saw and did (for looking at how an episode failed)."""
     obs, _ = env.reset(seed=seed)
     policy.reset()
     started = time.perf_counter()
     info: dict[str, Any] = {}
     steps, done = 0, False
     episode_start = np.ones(1, dtype=bool)
+    observations, actions, rewards, task_rewards = [obs], [], [], []
+    terminated = truncated = False
     while not done:
         action, _ = policy.predict(obs, episode_start=episode_start)
         episode_start[:] = False
-        obs, _, terminated, truncated, info = env.step(action)
+        obs, reward, terminated, truncated, info = env.step(action)
         steps += 1
         done = terminated or truncated
+        if keep_trajectory:
+            observations.append(obs)
+            actions.append(np.asarray(action, dtype=np.float32))
+            rewards.append(float(reward))
+            task_rewards.append(float(info["task_reward"]))
         if progress is not None:
             progress.update(1)
     # The last step's observed reward is known now, from the final observation.
     policy.predict(obs)
     history = policy.diagnostics()[:steps]
     replans = [d.planning_time_s for d in history if d.replanned]
+    trajectory = None
+    if keep_trajectory:
+        trajectory = Episode(
+            observations=np.stack(observations).astype(np.float32),
+            actions=np.stack(actions),
+            rewards=np.asarray(rewards, dtype=np.float64),
+            terminations=np.asarray([False] * (steps - 1) + [bool(terminated)]),
+            truncations=np.asarray([False] * (steps - 1) + [bool(truncated)]),
+            infos={"task_reward": np.asarray(task_rewards, dtype=np.float64)},
+            seed=seed,
+        )
     return EpisodeResult(
         seed=seed,
         score=float(info["score"]),
@@ -67,6 +95,7 @@ def run_episode(env: gym.Env, policy: MPCPolicy, seed: int, progress: Any = None
         wall_s=time.perf_counter() - started,
         replan_time_s=float(np.median(replans)) if replans else 0.0,
         reward_discrepancy=[float(d.reward_discrepancy) for d in history if d.reward_discrepancy is not None],
+        trajectory=trajectory,
     )
 
 

@@ -16,11 +16,12 @@ import numpy as np
 
 from mbrl_gym.common.config import JsonConfig
 from mbrl_gym.common.device import resolve_device
-from mbrl_gym.common.io import atomic_write_text
+from mbrl_gym.common.io import atomic_write_bytes, atomic_write_text
 from mbrl_gym.common.plotting import pyplot, save_figure
 from mbrl_gym.common.run_folder import RunFolder, comparable
 from mbrl_gym.common.threads import check_threads, default_threads
 from mbrl_gym.common.versions import library_versions, machine_record
+from mbrl_gym.data.episode import Episode
 from mbrl_gym.envs.dmc_env import DMCEnv
 from mbrl_gym.envs.task_spec import env_id, parse_task_name
 from mbrl_gym.evaluation.episodes import EpisodeResult, run_episode, summarize
@@ -93,7 +94,9 @@ def evaluate(
 ) -> dict[str, Any]:
     """Run ``config.episodes`` episodes and return the summary; with ``out_dir``, write
     ``config.json``, ``episodes.jsonl`` (one line per finished episode; a rerun skips them),
-    ``episodes.csv``, ``summary.json``, a reward-discrepancy histogram and TensorBoard logs.
+    ``trajectories/seed_<seed>.npz`` (each episode's observations, actions and rewards; read them with
+    ``episode_trajectories``), ``episodes.csv``, ``summary.json``, a reward-discrepancy histogram and
+    TensorBoard logs.
 
     The task, the model, its device and the timing are all checked before ``out_dir`` is touched. A
     folder holding finished episodes is resumed by the same evaluation only (more or fewer episodes
@@ -134,7 +137,7 @@ def evaluate(
                 # Each episode's planner starts from its own environment seed, not from where the last episode
                 # left the stream, so a resumed or split evaluation repeats an uninterrupted one.
                 policy.set_random_seed(seed)
-                done[seed] = run_episode(env, policy, seed, progress=bar)
+                done[seed] = run_episode(env, policy, seed, progress=bar, keep_trajectory=folder is not None)
                 if folder is not None:
                     folder.add(done[seed])
         results = [done[s] for s in seeds]
@@ -216,6 +219,7 @@ def _progress_bar(show: bool, total: int, description: str) -> Iterator[Any]:
 _NOT_COMPARED = ("episodes", "n_threads")
 _REMEDY = "use a new --out folder or delete this one"
 EPISODES_FILE = "episodes.jsonl"
+TRAJECTORIES_DIR = "trajectories"
 
 
 def _compared(record: dict[str, Any]) -> dict[str, Any]:
@@ -270,7 +274,10 @@ class _EvaluationFolder:
         self.writer = SummaryWriter(str(self.folder.path("tensorboard")))
 
     def add(self, result: EpisodeResult) -> None:
-        """Append a finished episode to the log (atomically) and to TensorBoard."""
+        """Append a finished episode to the log (atomically) and to TensorBoard, its trajectory beside it."""
+        if result.trajectory is not None:
+            # Before the log line: an episode the log lists always has its trajectory.
+            atomic_write_bytes(trajectory_path(self.folder.path(), result.seed), result.trajectory.to_npz_bytes())
         path = self.folder.path(EPISODES_FILE)
         # Rewritten whole and renamed: a crash mid-write never leaves a torn line.
         lines = path.read_text() if path.exists() else ""
@@ -305,6 +312,25 @@ def _model_record(model: str) -> dict[str, Any]:
         )
     digest = hashlib.sha256(path.read_bytes()).hexdigest()[:16]
     return {"path": str(path), "sha256_16": digest}
+
+
+def trajectory_path(out_dir: str | Path, seed: int) -> Path:
+    """Where an evaluation folder keeps the trajectory of its episode from environment seed ``seed``."""
+    return Path(out_dir) / TRAJECTORIES_DIR / f"seed_{seed:06d}.npz"
+
+
+def episode_trajectories(out_dir: str | Path) -> dict[int, Episode]:
+    """The trajectories of an evaluation folder's finished episodes, by environment seed (episodes
+    finished before the folder kept trajectories have none and are left out).
+
+    Raises:
+        ValueError: a trajectory file is unreadable; names the file.
+    """
+    return {
+        r.seed: Episode.from_npz(p)
+        for r in finished_episodes(out_dir)
+        if (p := trajectory_path(out_dir, r.seed)).is_file()
+    }
 
 
 def finished_episodes(out_dir: str | Path, seeds: Iterable[int] | None = None) -> list[EpisodeResult]:

@@ -222,3 +222,48 @@ def test_a_folder_in_use_by_another_evaluation_is_refused_and_left_as_it_is(tmp_
         other.wait()
     assert (out / "episodes.jsonl").read_text() == log  # nothing run or written
     assert evaluate(small(episodes=2), PLANNER, out_dir=out, progress=False)["episodes"] == 2  # a stale lock
+
+
+def test_each_episode_keeps_a_trajectory_that_replays_in_the_simulator(tmp_path):
+    """The stored observations, actions and rewards are the episode: a fresh environment from the same seed,
+    stepped with the stored actions, gives the stored observations and both rewards, and they sum to the
+    episode's recorded scores."""
+    import gymnasium as gym
+
+    from mbrl_gym.envs.task_spec import env_id
+    from mbrl_gym.evaluation import episode_trajectories, finished_episodes
+
+    out = tmp_path / "run"
+    evaluate(small(), PLANNER, out_dir=out, progress=False)
+    trajectories = episode_trajectories(out)
+    records = {r.seed: r for r in finished_episodes(out)}
+    assert sorted(trajectories) == [0, 1]
+    env = gym.make(env_id("cartpole", "swingup"), control_timestep=0.01, time_limit_s=0.2)
+    for seed, episode in trajectories.items():
+        assert episode.seed == seed and len(episode) == records[seed].steps == 20
+        assert episode.truncations[-1] and not episode.truncations[:-1].any()
+        np.testing.assert_allclose(episode.rewards.sum() * 1000 / 20, records[seed].score, rtol=1e-9)
+        np.testing.assert_allclose(episode.infos["task_reward"].sum() * 1000 / 20, records[seed].task_score, rtol=1e-9)
+        obs, _ = env.reset(seed=seed)
+        np.testing.assert_allclose(episode.observations[0], obs, atol=1e-6)
+        for t, action in enumerate(episode.actions):
+            obs, reward, _, _, info = env.step(action)
+            np.testing.assert_allclose(episode.observations[t + 1], obs, atol=1e-5)
+            assert episode.rewards[t] == pytest.approx(reward, abs=1e-9)
+            assert episode.infos["task_reward"][t] == pytest.approx(info["task_reward"], abs=1e-9)
+    env.close()
+    # The episode log stays what it was: no trajectory in its lines.
+    assert all("trajectory" not in json.loads(x) for x in (out / "episodes.jsonl").read_text().splitlines())
+
+
+def test_an_unreadable_trajectory_names_its_file(tmp_path):
+    from mbrl_gym.evaluation import episode_trajectories
+
+    out = tmp_path / "run"
+    evaluate(small(episodes=1), PLANNER, out_dir=out, progress=False)
+    (out / "trajectories" / "seed_000000.npz").write_bytes(b"not an npz")
+    with pytest.raises(ValueError, match=r"seed_000000\.npz is not a readable episode file"):
+        episode_trajectories(out)
+    # A folder from before trajectories were kept (or with one removed) lists the episodes that have one.
+    (out / "trajectories" / "seed_000000.npz").unlink()
+    assert episode_trajectories(out) == {}
