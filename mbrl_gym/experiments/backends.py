@@ -2,7 +2,8 @@
 
 Every backend has the same four methods (``Backend``): ``submit`` a job and get a handle, ``wait`` until at
 least one handle has finished, read its ``result`` (a ``StageOutcome``; a worker that died becomes a failed
-outcome, never an exception), and ``close``.
+outcome, never an exception), and ``close``; and ``slots``, how many jobs it runs at once, so that the
+scheduler can keep the rest back and choose which runs next.
 """
 
 from __future__ import annotations
@@ -20,6 +21,11 @@ BACKENDS = ("local", "ray")
 
 class Backend(Protocol):
     """What the scheduler needs of a place that runs stage jobs."""
+
+    @property
+    def slots(self) -> int | None:
+        """Jobs it runs at once; None where it schedules any number itself (Ray's cluster)."""
+        ...
 
     def submit(self, job: Job) -> Any:
         """Start ``job``; returns a hashable handle."""
@@ -49,6 +55,8 @@ class InlineBackend:
     Args:
         threads: torch/OpenMP/MuJoCo threads of every stage.
     """
+
+    slots = 1
 
     def __init__(self, threads: int):
         self.threads = threads
@@ -82,6 +90,7 @@ class PoolBackend:
 
     def __init__(self, workers: int, threads: int):
         self.threads = threads
+        self.slots = workers
         self.pool = cf.ProcessPoolExecutor(
             max_workers=workers,
             mp_context=multiprocessing.get_context("spawn"),
@@ -115,6 +124,8 @@ class RayBackend:
         threads: CPUs each task reserves, and its torch threads.
         init_kwargs: extra keyword arguments of ``ray.init``.
     """
+
+    slots: int | None = None
 
     def __init__(self, address: str | None, threads: int, init_kwargs: dict[str, Any] | None = None):
         try:

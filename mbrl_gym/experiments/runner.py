@@ -144,10 +144,12 @@ def _write_header(plan: Plan) -> None:
 def stage_graph(plan: Plan, runs: list[RunSpec]) -> list[Job]:
     """The stage jobs of ``runs``: one evaluation each, after its model, after its dataset.
 
-    Runs that share a dataset or a model share its job; the jobs come in the order they are first needed.
+    Runs that share a dataset or a model share its job; the jobs come in the order they are first needed,
+    seed by seed (every variant of the first seed, then of the next), so that a study stopped part way holds
+    whole curves of its first seeds rather than every seed of its first variants.
     """
     jobs: dict[JobId, Job] = {}
-    for run in runs:
+    for run in sorted(runs, key=lambda run: run.seed):
         needs: tuple[JobId, ...] = ()
         if run.train is not None and run.dataset is not None:
             dataset = plan.datasets[run.dataset]

@@ -1,4 +1,4 @@
-"""Run a graph of stage jobs on a backend: each job as soon as the jobs it needs are done.
+"""Run a graph of stage jobs on a backend: each job as soon as the jobs it needs are done and a worker is free.
 
 A job whose dependency failed is not run: it fails at once with the dependency's error, so one broken
 dataset or model fails exactly the runs that needed it and the rest of the grid goes on.
@@ -10,7 +10,9 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from mbrl_gym.experiments.backends import Backend
-from mbrl_gym.experiments.jobs import Job, JobId, StageOutcome
+from mbrl_gym.experiments.jobs import Job, JobId, StageKind, StageOutcome
+
+_STAGE_RANK = {kind: rank for rank, kind in enumerate(StageKind)}
 
 
 class JobScheduler:
@@ -55,9 +57,9 @@ class JobScheduler:
         pending: dict[Any, Job] = {}
         try:
             while waiting or pending:
-                self._submit_ready(waiting, pending)
+                progressed = self._submit_ready(waiting, pending)
                 if not pending:
-                    if waiting:
+                    if waiting and not progressed:
                         raise RuntimeError(f"stages wait on stages that never run: {sorted(map(str, waiting))}")
                     continue
                 for handle in self.backend.wait(list(pending)):
@@ -68,17 +70,33 @@ class JobScheduler:
                 self._bar.close()
         return self._results
 
-    def _submit_ready(self, waiting: dict[JobId, Job], pending: dict[Any, Job]) -> None:
-        """Submit every waiting job whose dependencies are done; fail those with a failed dependency."""
+    def _submit_ready(self, waiting: dict[JobId, Job], pending: dict[Any, Job]) -> bool:
+        """Fail every waiting job whose dependency failed, then submit ready jobs while the backend has a free slot.
+
+        Later stages go first (an evaluation before a new model, a model before a new dataset), ties in graph
+        order: a free worker finishes a run before it starts the next one's work, so a study stopped part way
+        holds finished runs, and its first results come in minutes rather than after the last model.
+        Returns whether it failed or submitted any job.
+        """
+        waited = len(waiting)
+        ready: list[Job] = []
         for job_id, job in list(waiting.items()):
             if not all(need in self._results for need in job.needs):
                 continue
-            del waiting[job_id]
             broken = [need for need in job.needs if not self._results[need].ok]
             if broken:
+                del waiting[job_id]
                 self._settle(job, self._results[broken[0]].caused(job.id, broken[0]))
             else:
-                pending[self.backend.submit(job)] = job
+                ready.append(job)
+        ready.sort(key=lambda job: -_STAGE_RANK[job.kind])  # stable: graph order within a stage
+        slots = self.backend.slots
+        for job in ready:
+            if slots is not None and len(pending) >= slots:
+                break
+            del waiting[job.id]
+            pending[self.backend.submit(job)] = job
+        return len(waiting) < waited
 
     def _settle(self, job: Job, outcome: StageOutcome) -> None:
         self._results[job.id] = outcome

@@ -1,8 +1,12 @@
 """Job ids, stage outcomes and the scheduler, without running a stage."""
 
+import dataclasses
+
 import pytest
 
+from mbrl_gym.experiments import expand, get_experiment
 from mbrl_gym.experiments.jobs import Job, JobId, StageKind, StageOutcome
+from mbrl_gym.experiments.runner import stage_graph
 from mbrl_gym.experiments.scheduler import JobScheduler
 
 
@@ -35,6 +39,8 @@ class _Handle:
 
 class _FakeBackend:
     """Runs a job at once: it fails where its key starts with "bad"."""
+
+    slots = None
 
     def __init__(self):
         self.submitted = []
@@ -82,3 +88,63 @@ def test_a_job_waiting_on_a_missing_one_is_an_error():
     job = Job(JobId(StageKind.EVALUATE, "r"), {}, (JobId(StageKind.TRAIN, "never"),))
     with pytest.raises(RuntimeError, match=r"stages wait on stages that never run: \['evaluate:r'\]"):
         JobScheduler(_FakeBackend()).run([job])
+
+
+class _TwoWorkers:
+    """A backend of two slots whose jobs finish one at a time, oldest first, each time the scheduler waits."""
+
+    slots = 2
+
+    def __init__(self):
+        self.submitted, self.running, self.most_running = [], [], 0
+
+    def submit(self, job):
+        self.submitted.append(job.id)
+        self.running.append(job.id)
+        self.most_running = max(self.most_running, len(self.running))
+        return job.id
+
+    def wait(self, handles):
+        oldest = next(job for job in self.running if job in handles)
+        self.running.remove(oldest)
+        return [oldest]
+
+    def result(self, handle):
+        return StageOutcome.success({"key": handle.key})
+
+    def close(self):
+        pass
+
+
+def test_a_free_worker_finishes_a_run_before_it_starts_the_next_model():
+    data = JobId(StageKind.DATASET, "d")
+    models = [JobId(StageKind.TRAIN, f"m{i}") for i in range(3)]
+    runs = [JobId(StageKind.EVALUATE, f"r{i}") for i in range(3)]
+    jobs = [
+        Job(data, {}),
+        *(Job(m, {}, (data,)) for m in models),
+        *(Job(r, {}, (m,)) for r, m in zip(runs, models, strict=True)),
+    ]
+    backend = _TwoWorkers()
+    outcomes = JobScheduler(backend).run(jobs)
+    assert all(outcome.ok for outcome in outcomes.values()) and len(outcomes) == 7
+    assert backend.most_running == 2  # never more jobs in flight than the backend runs
+    # m0 ends first: its evaluation takes the free slot before m2, which would otherwise queue ahead of it
+    assert backend.submitted == [data, models[0], models[1], runs[0], runs[1], models[2], runs[2]]
+
+
+def test_a_cascade_of_failures_settles_whatever_the_jobs_order():
+    bad, model, run = JobId(StageKind.DATASET, "bad"), JobId(StageKind.TRAIN, "m"), JobId(StageKind.EVALUATE, "r")
+    jobs = [Job(run, {}, (model,)), Job(model, {}, (bad,)), Job(bad, {})]  # dependents listed first
+    outcomes = JobScheduler(_FakeBackend()).run(jobs)
+    assert outcomes[run].failed_stage == bad and outcomes[model].failed_stage == bad
+
+
+def test_the_stage_graph_takes_the_runs_seed_by_seed(tmp_path):
+    study = dataclasses.replace(get_experiment("multi-step", quick=True), tasks=("cartpole-swingup",), seeds=(0, 1))
+    plan = expand(study, tmp_path)
+    trains = [job.id.key for job in stage_graph(plan, plan.runs) if job.kind == StageKind.TRAIN]
+    seed_of = {run.train: run.seed for run in plan.runs}
+    horizon_of = {run.train: run.variant.training_overrides["multi_step_horizon"] for run in plan.runs}
+    assert [seed_of[key] for key in trains] == [0] * 5 + [1] * 5
+    assert [horizon_of[key] for key in trains] == [1, 3, 5, 10, 20] * 2
