@@ -53,7 +53,7 @@ from mbrl_gym.common.io import atomic_write_bytes
 from mbrl_gym.common.run_folder import RunFolder
 from mbrl_gym.common.timesteps import multiple_of
 from mbrl_gym.common.versions import library_versions, machine_record
-from mbrl_gym.data.episode import Episode
+from mbrl_gym.data.episode import Episode, EpisodeRecorder
 from mbrl_gym.data.wrappers import derive_seed
 from mbrl_gym.envs.task_spec import TaskSpec, get_task_spec, parse_task_name
 from mbrl_gym.models.checkpoint import load_model, model_bytes
@@ -568,10 +568,7 @@ class MPCAgent:
         self.env.seed(env_seed)
         obs = self.env.reset()
         self._last_obs, self._last_episode_starts = obs, np.ones(1, dtype=bool)
-        observations: list[np.ndarray] = [obs[0]]
-        actions: list[np.ndarray] = []
-        rewards: list[float] = []
-        task_rewards: list[float] = []
+        recorder = EpisodeRecorder(obs[0], info_keys=("task_reward",))
         while True:
             action, _ = policy.predict(self._last_obs, episode_start=self._last_episode_starts)
             action = np.asarray(action, dtype=np.float32).reshape(1, -1)
@@ -583,19 +580,17 @@ class MPCAgent:
             done = bool(dones[0])
             go_on = callback.on_step()
             if not go_on and not done:
-                self.num_timesteps -= len(actions) + 1  # the unfinished episode is not kept
+                self.num_timesteps -= len(recorder) + 1  # the unfinished episode is not kept
                 return None, False
-            actions.append(action[0])
-            rewards.append(float(step_rewards[0]))
-            task_rewards.append(float(infos[0].get("task_reward", np.nan)))
-            observations.append(infos[0]["terminal_observation"] if done else new_obs[0])
+            truncated = done and bool(infos[0].get("TimeLimit.truncated", False))
+            # a vectorised env resets at the end: the episode's last observation is the terminal one
+            observation = infos[0]["terminal_observation"] if done else new_obs[0]
+            recorder.step(action[0], step_rewards[0], observation, done and not truncated, truncated, infos[0])
             self._last_obs, self._last_episode_starts = new_obs, dones
             if done:
                 break
         callback.on_rollout_end()
         info = infos[0]
-        truncated = bool(info.get("TimeLimit.truncated", False))
-        steps = len(actions)
         metadata = {k: float(info[k]) for k in ("score", "task_score") if k in info}
         metadata.update(round=round_index, wall_s=time.perf_counter() - started)
         if isinstance(policy, MPCPolicy):
@@ -603,18 +598,7 @@ class MPCAgent:
             replans = [d.planning_time_s for d in history if d.replanned]
             gaps = [d.reward_discrepancy for d in history if d.reward_discrepancy is not None]
             metadata.update(replan_time_s=float(np.median(replans)), reward_discrepancy=float(np.mean(gaps)))
-        episode = Episode(
-            observations=np.stack(observations).astype(np.float32),
-            actions=np.stack(actions),
-            rewards=np.asarray(rewards, dtype=np.float64),
-            terminations=np.asarray([False] * (steps - 1) + [done and not truncated]),
-            truncations=np.asarray([False] * (steps - 1) + [truncated]),
-            infos={"task_reward": np.asarray(task_rewards, dtype=np.float64)},
-            id=index,
-            seed=env_seed,
-            metadata=metadata,
-        )
-        return episode, go_on
+        return recorder.episode(id=index, seed=env_seed, metadata=metadata), go_on
 
     def _mpc(self, mpc_round: int, seed: int) -> MPCPolicy:
         """MPC with the current model, as planned in round ``mpc_round``, seeded with ``seed``."""

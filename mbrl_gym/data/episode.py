@@ -1,9 +1,11 @@
-"""One recorded episode as NumPy arrays, and its round trips through ``.npz`` and Minari buffers."""
+"""One recorded episode as NumPy arrays, built step by step (``EpisodeRecorder``), and its round trips through
+``.npz`` and Minari buffers."""
 
 from __future__ import annotations
 
 import io
 import json
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -111,4 +113,84 @@ class Episode:
             terminations=self.terminations,
             truncations=self.truncations,
             infos=dict(self.infos) if self.infos else None,
+        )
+
+
+class EpisodeRecorder:
+    """Builds an ``Episode`` as a loop steps its environment, so every loop that keeps what it did (collection,
+    evaluation, the agent's own episodes) stores it the same way.
+
+    Args:
+        observation: the observation after reset.
+        info_keys: the per-step info entries to keep as ``infos`` (a step without one gets NaN); None keeps
+            every float entry whose key ends in ``_reward`` (dm_control's ``task_reward``, ``dense_reward``)
+            that every step reported.
+        state: the simulator state at ``observation`` (``DMCEnv.get_state``), to keep one per observation as
+            ``infos["state"]``; None keeps none.
+    """
+
+    def __init__(self, observation: np.ndarray, info_keys: Sequence[str] | None = None, state: Any = None):
+        self.info_keys = None if info_keys is None else tuple(info_keys)
+        self._observations = [np.asarray(observation)]
+        self._actions: list[np.ndarray] = []
+        self._rewards: list[float] = []
+        self._terminations: list[bool] = []
+        self._truncations: list[bool] = []
+        self._infos: dict[str, list[float]] = {key: [] for key in self.info_keys or ()}
+        self._states = None if state is None else [np.asarray(state)]
+
+    def __len__(self) -> int:
+        return len(self._actions)
+
+    def step(
+        self,
+        action: np.ndarray,
+        reward: float,
+        observation: np.ndarray,
+        terminated: bool,
+        truncated: bool,
+        info: Mapping[str, Any] | None = None,
+        state: Any = None,
+    ) -> None:
+        """Keep one step: the ``action`` taken, its ``reward``, the ``observation`` after it (at an episode's
+        end the true terminal one, not a vectorised env's reset), Gymnasium's two flags, the step's ``info``
+        and, where the recorder keeps states, the simulator ``state`` after it."""
+        info = info or {}
+        self._actions.append(np.asarray(action, dtype=np.float32))
+        self._rewards.append(float(reward))
+        self._observations.append(np.asarray(observation))
+        self._terminations.append(bool(terminated))
+        self._truncations.append(bool(truncated))
+        if self.info_keys is not None:
+            for key in self.info_keys:
+                self._infos[key].append(float(info.get(key, np.nan)))
+        else:
+            for key, value in info.items():
+                if isinstance(value, float) and key.endswith("_reward"):
+                    self._infos.setdefault(key, []).append(value)
+        if self._states is not None:
+            if state is None:
+                raise ValueError("this recorder keeps simulator states: pass the state after every step")
+            self._states.append(np.asarray(state))
+
+    def episode(self, **fields: Any) -> Episode:
+        """The steps so far as an ``Episode``; ``fields`` are its other attributes (``id``, ``seed``, ``metadata``).
+
+        Raises:
+            ValueError: no step was recorded.
+        """
+        if not self._actions:
+            raise ValueError("an episode needs at least one step; none was recorded")
+        steps = len(self._actions)
+        infos = {k: np.asarray(values, dtype=np.float64) for k, values in self._infos.items() if len(values) == steps}
+        if self._states is not None:
+            infos["state"] = np.stack(self._states)
+        return Episode(
+            observations=np.stack(self._observations).astype(np.float32),
+            actions=np.stack(self._actions),
+            rewards=np.asarray(self._rewards, dtype=np.float64),
+            terminations=np.asarray(self._terminations, dtype=bool),
+            truncations=np.asarray(self._truncations, dtype=bool),
+            infos=infos,
+            **fields,
         )

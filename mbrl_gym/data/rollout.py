@@ -8,7 +8,7 @@ from typing import Any, Protocol
 import gymnasium as gym
 import numpy as np
 
-from mbrl_gym.data.episode import Episode
+from mbrl_gym.data.episode import Episode, EpisodeRecorder
 
 
 class Predictor(Protocol):
@@ -58,47 +58,24 @@ def record_episode(
     low, high = _action_bounds(env)
     started = time.perf_counter()
     obs, _ = env.reset(seed=seed)
-    actions: list[np.ndarray] = []
-    observations, rewards, terms, truncs = [obs], [], [], []
-    states = [get_state()] if get_state is not None else []
-    step_infos: dict[str, list[float]] = {}
+    recorder = EpisodeRecorder(obs, state=get_state() if get_state is not None else None)
     episode_start = np.ones(1, dtype=bool)
     info: dict[str, Any] = {}
     done = False
     while not done:
-        if len(actions) % action_repeat == 0:
+        if len(recorder) % action_repeat == 0:
             action, _ = policy.predict(obs, episode_start=episode_start, deterministic=deterministic)
             episode_start[:] = False
             action = np.asarray(action, dtype=np.float32).reshape(env.action_space.shape)
             if action_noise > 0:
                 action = _add_noise(action, rng, action_noise, low, high)
         obs, reward, terminated, truncated, info = env.step(action)
-        observations.append(obs)
-        actions.append(action)
-        rewards.append(float(reward))
-        terms.append(bool(terminated))
-        truncs.append(bool(truncated))
-        for key, value in info.items():
-            if isinstance(value, float) and key.endswith("_reward"):
-                step_infos.setdefault(key, []).append(value)
-        if get_state is not None:
-            states.append(get_state())
+        state = get_state() if get_state is not None else None
+        recorder.step(action, float(reward), obs, terminated, truncated, info, state)
         done = terminated or truncated
-    infos = {k: np.asarray(v, dtype=np.float64) for k, v in step_infos.items() if len(v) == len(actions)}
-    if states:
-        infos["state"] = np.stack(states)
     metadata: dict[str, Any] = {k: float(info[k]) for k in ("score", "task_score", "dense_score") if k in info}
     metadata["wall_s"] = time.perf_counter() - started
-    return Episode(
-        observations=np.stack(observations).astype(np.float32),
-        actions=np.stack(actions),
-        rewards=np.asarray(rewards, dtype=np.float64),
-        terminations=np.asarray(terms, dtype=bool),
-        truncations=np.asarray(truncs, dtype=bool),
-        infos=infos,
-        seed=int(seed),
-        metadata=metadata,
-    )
+    return recorder.episode(seed=int(seed), metadata=metadata)
 
 
 def _seed_torch(seed: int) -> None:

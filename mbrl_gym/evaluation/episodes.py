@@ -10,7 +10,7 @@ import gymnasium as gym
 import numpy as np
 
 from mbrl_gym.common.stats import percentiles
-from mbrl_gym.data.episode import Episode
+from mbrl_gym.data.episode import Episode, EpisodeRecorder
 from mbrl_gym.planning.mpc_policy import MPCPolicy
 
 
@@ -55,38 +55,24 @@ def run_episode(
     policy.reset()
     started = time.perf_counter()
     info: dict[str, Any] = {}
-    steps, done = 0, False
+    done = False
     episode_start = np.ones(1, dtype=bool)
-    observations, actions, rewards, task_rewards = [obs], [], [], []
-    terminated = truncated = False
+    recorder = EpisodeRecorder(obs, info_keys=("task_reward",)) if keep_trajectory else None
+    steps = 0
     while not done:
         action, _ = policy.predict(obs, episode_start=episode_start)
         episode_start[:] = False
         obs, reward, terminated, truncated, info = env.step(action)
         steps += 1
         done = terminated or truncated
-        if keep_trajectory:
-            observations.append(obs)
-            actions.append(np.asarray(action, dtype=np.float32))
-            rewards.append(float(reward))
-            task_rewards.append(float(info["task_reward"]))
+        if recorder is not None:
+            recorder.step(action, float(reward), obs, terminated, truncated, info)
         if progress is not None:
             progress.update(1)
     # The last step's observed reward is known now, from the final observation.
     policy.predict(obs)
     history = policy.diagnostics()[:steps]
     replans = [d.planning_time_s for d in history if d.replanned]
-    trajectory = None
-    if keep_trajectory:
-        trajectory = Episode(
-            observations=np.stack(observations).astype(np.float32),
-            actions=np.stack(actions),
-            rewards=np.asarray(rewards, dtype=np.float64),
-            terminations=np.asarray([False] * (steps - 1) + [bool(terminated)]),
-            truncations=np.asarray([False] * (steps - 1) + [bool(truncated)]),
-            infos={"task_reward": np.asarray(task_rewards, dtype=np.float64)},
-            seed=seed,
-        )
     return EpisodeResult(
         seed=seed,
         score=float(info["score"]),
@@ -95,7 +81,7 @@ def run_episode(
         wall_s=time.perf_counter() - started,
         replan_time_s=float(np.median(replans)) if replans else 0.0,
         reward_discrepancy=[float(d.reward_discrepancy) for d in history if d.reward_discrepancy is not None],
-        trajectory=trajectory,
+        trajectory=recorder.episode(seed=seed) if recorder is not None else None,
     )
 
 
