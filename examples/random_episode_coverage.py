@@ -20,7 +20,7 @@ import gymnasium as gym
 import numpy as np
 
 import mbrl_gym  # noqa: F401  (registers the environments)
-from mbrl_gym.agents.mpc_agent import ColoredNoisePolicy, UniformRandomPolicy
+from mbrl_gym.agents.exploration import ColoredNoisePolicy, UniformRandomPolicy
 from mbrl_gym.envs import get_task_spec
 
 

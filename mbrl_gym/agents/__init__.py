@@ -1,14 +1,17 @@
 """Agents that learn models and act with them.
 
-- ``MPCAgent`` / ``AgentConfig``: model-based control in the loop (act with MPC on the learned ensemble,
-  keep the episodes, retrain), with Stable-Baselines3's algorithm surface (``mbrl-gym learn``).
+- ``MPCAgent`` / ``AgentConfig`` (``config.py``): model-based control in the loop (act with MPC on the learned
+  ensemble, keep the episodes, retrain), with Stable-Baselines3's algorithm surface (``mbrl-gym learn``).
+- ``UniformRandomPolicy`` / ``ColoredNoisePolicy`` (``exploration.py``): the actions before there is a model.
 - ``ValueEnsemble`` / ``fit_value``: a learned terminal value for the planner (TD(lambda) on real transitions).
 - ``distill.distill`` / ``DistillConfig``: the planner distilled into an SB3 TD3 actor (behaviour cloning +
   DAgger, ``mbrl-gym distill``); the function keeps to its module, whose name it shares.
 """
 
+from mbrl_gym.agents.config import AgentConfig
 from mbrl_gym.agents.distill import DistillConfig, DistillResult, time_predict
-from mbrl_gym.agents.mpc_agent import AgentConfig, MPCAgent, UniformRandomPolicy
+from mbrl_gym.agents.exploration import ColoredNoisePolicy, UniformRandomPolicy
+from mbrl_gym.agents.mpc_agent import MPCAgent
 from mbrl_gym.agents.value import (
     ValueConfig,
     ValueEnsemble,
@@ -21,6 +24,7 @@ from mbrl_gym.agents.value import (
 
 __all__ = [
     "AgentConfig",
+    "ColoredNoisePolicy",
     "DistillConfig",
     "DistillResult",
     "MPCAgent",

@@ -11,7 +11,8 @@ import pytest
 import torch
 
 from mbrl_gym.agents import AgentConfig, MPCAgent, ValueConfig, fit_value, load_value
-from mbrl_gym.agents.mpc_agent import _RANDOM_STREAM, _VALUE_STREAM, ColoredNoisePolicy
+from mbrl_gym.agents.exploration import ColoredNoisePolicy
+from mbrl_gym.agents.mpc_agent import _RANDOM_STREAM, _VALUE_STREAM
 from mbrl_gym.data import TransitionLogger, load_episodes
 from mbrl_gym.data.wrappers import derive_seed
 from mbrl_gym.envs.task_spec import get_task_spec
@@ -458,21 +459,6 @@ def test_validation_every_zero_trains_on_all_data_and_keeps_the_final_weights(tm
         tiny(validation_every=1)
 
 
-def test_colored_noise_policy_sweeps_within_the_bounds_with_a_uniform_draws_variance():
-    low, high = np.array([-1.0, -3.0], np.float32), np.array([1.0, 1.0], np.float32)
-    policy = ColoredNoisePolicy(low, high, beta=2.0, block_steps=200, seed=0)
-    actions = np.stack([policy.predict(np.zeros(5))[0] for _ in range(200 * 40)])  # 40 blocks
-    assert actions.dtype == np.float32 and actions.shape == (8000, 2)
-    assert (actions >= low).all() and (actions <= high).all()
-    unit = (actions - (low + high) / 2) / ((high - low) / 2)  # in [-1, 1]
-    # A uniform draw in [-1, 1] has variance 1/3; clipping the tails takes a little off it.
-    assert 0.25 < unit.var(axis=0).min() and unit.var(axis=0).max() < 1 / 3 + 0.02
-    lag1 = [np.corrcoef(unit[:-1, i], unit[1:, i])[0, 1] for i in range(2)]
-    assert min(lag1) > 0.9  # sweeps, where white noise has no correlation from step to step
-    again = ColoredNoisePolicy(low, high, beta=2.0, block_steps=200, seed=0)
-    np.testing.assert_array_equal(np.stack([again.predict(None)[0] for _ in range(8000)]), actions)
-
-
 def test_initial_noise_beta_colours_the_random_episodes_actions(tmp_path):
     agent = MPCAgent(TASK, tiny(initial_noise_beta=2.0, time_limit_s=1.0), out_dir=tmp_path / "run", verbose=0)
     agent.learn(100)  # the random episode and its model
@@ -569,23 +555,6 @@ def test_learn_command_terminal_value(tmp_path, capsys):
     model, _ = load_model(out / "rounds" / "round_001" / "model")
     assert model.config.position_limits == ((0, -1.8, 1.8),)
     assert (out / "rounds" / "round_001" / "value.pt").exists()
-
-
-def test_clip_position_limits_fills_the_model_from_the_task_and_needs_a_limited_joint():
-    assert tiny().resolved().model.position_limits == ()
-    assert "clip_position_limits" not in tiny().to_dict()  # older agent folders still resume
-    config = AgentConfig(task=TASK, clip_position_limits=True).resolved()
-    assert config.model.position_limits == get_task_spec(TASK).position_limits == ((0, -1.8, 1.8),)
-    with pytest.raises(ValueError, match="walker-walk observes no limited joint's position to clip"):
-        AgentConfig(task="walker-walk", clip_position_limits=True)
-
-
-def test_project_unit_pairs_fills_the_model_from_the_task_and_needs_a_pair():
-    assert tiny().resolved().model.unit_pairs == () and "project_unit_pairs" not in tiny().to_dict()
-    config = AgentConfig(task=TASK, project_unit_pairs=True).resolved()
-    assert config.model.unit_pairs == get_task_spec(TASK).unit_pairs == ((1, 2),)
-    with pytest.raises(ValueError, match="reacher-hard observes no angle as a \\(cosine, sine\\) pair"):
-        AgentConfig(task="reacher-hard", project_unit_pairs=True)
 
 
 def test_own_data_too_short_for_a_held_out_block_trains_whole_and_the_dataset_validates(trained):
