@@ -33,8 +33,9 @@ class Report:
         variants: per variant label: ``model``, ``series``, ``x``.
         cells: ``cells[variant][task]``: ``score`` and ``task_score`` (mean/p20/p80/min/max over seeds x
             episodes), ``ratio_to_true`` (mean / the true model's mean, or None), ``trajectory_mse`` and
-            ``one_step_mse`` (over seeds, of the best checkpoint; None for the true model), ``runs``,
-            ``episodes``.
+            ``one_step_mse`` (over seeds, of the best checkpoint; None for the true model),
+            ``reward_discrepancy`` (over seeds, each run's mean over its executed steps of the planning model's
+            predicted reward less the simulator's; None where the runs do not record it), ``runs``, ``episodes``.
         datasets: per task, the dataset's per-snapshot rollout score means (from a run's record), if known.
         failed: ids of failed runs with their error.
         markdown: the tables.
@@ -129,6 +130,9 @@ def build_report(results_dir: str | Path) -> Report:
                 values = [r["metrics"]["model"]["best"].get(name) for r in group if r["metrics"].get("model")]
                 values = [v for v in values if v is not None]
                 cell[name] = percentiles(values) if values else None
+            gaps = [r["metrics"].get("reward_discrepancy_mean") for r in group]
+            gaps = [g for g in gaps if g is not None]
+            cell["reward_discrepancy"] = percentiles(gaps) if gaps else None
             cells.setdefault(label, {})[task] = cell
     for label, row in cells.items():
         reference = _true_reference(variants[label], variants) if variants[label]["model"] != TRUE_MODEL else None
@@ -226,6 +230,15 @@ def _markdown(report: Report) -> str:
             "## Model: 0.5 s trajectory MSE (normalised by the data variance; best checkpoint, over seeds)",
             "",
             *_table(report, "trajectory_mse", digits=".4g"),
+            "",
+        ]
+    if any(c.get("reward_discrepancy") for row in report.cells.values() for c in row.values()):
+        lines += [
+            "## Reward discrepancy: the model's predicted less the simulator's reward per executed step (over seeds)",
+            "",
+            "Positive: the model promises more than the simulator gives, the plans exploit it.",
+            "",
+            *_table(report, "reward_discrepancy", digits="+.4f"),
             "",
         ]
     if report.paper:

@@ -1,5 +1,6 @@
 """The report's tables from hand-written run records (no training): the paper's Table 2 beside ours."""
 
+import dataclasses
 import json
 
 from mbrl_gym.common.stats import percentiles
@@ -7,7 +8,7 @@ from mbrl_gym.experiments import build_report, get_experiment
 from mbrl_gym.experiments.paper import TABLE_2
 
 
-def _write_run(root, run_id, variant, task, model, task_scores):
+def _write_run(root, run_id, variant, task, model, task_scores, reward_discrepancy=None):
     record = {
         "run_id": run_id,
         "status": "done",
@@ -18,6 +19,8 @@ def _write_run(root, run_id, variant, task, model, task_scores):
         "x": None,
         "metrics": {"episodes": [{"score": s, "task_score": s} for s in task_scores], "model": None},
     }
+    if reward_discrepancy is not None:
+        record["metrics"]["reward_discrepancy_mean"] = reward_discrepancy
     (root / "runs" / f"{run_id}.json").write_text(json.dumps(record))
 
 
@@ -50,3 +53,21 @@ def test_reports_of_studies_the_paper_gives_no_numbers_for_have_no_paper_section
     _, out, _ = quick_results
     report = write_report(out)
     assert report.paper == {} and "Beside the paper" not in report.markdown
+
+
+def test_the_reward_discrepancy_table_pools_each_runs_mean_over_seeds(tmp_path):
+    (tmp_path / "runs").mkdir()
+    study = dataclasses.replace(get_experiment("multi-step"), tasks=("ball_in_cup-catch",))
+    (tmp_path / "experiment.json").write_text(json.dumps({"experiment": study.to_dict()}))
+    _write_run(tmp_path, "h3__s0", "H=3", "ball_in_cup-catch", "deterministic", [995.0], reward_discrepancy=0.01)
+    _write_run(tmp_path, "h3__s1", "H=3", "ball_in_cup-catch", "deterministic", [0.0], reward_discrepancy=0.03)
+    _write_run(tmp_path, "h1__s0", "H=1", "ball_in_cup-catch", "deterministic", [500.0])  # an older record
+
+    report = build_report(tmp_path)
+
+    assert report.cells["H=3"]["ball_in_cup-catch"]["reward_discrepancy"] == percentiles([0.01, 0.03])
+    assert report.cells["H=1"]["ball_in_cup-catch"]["reward_discrepancy"] is None
+    lines = report.markdown.splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith("## Reward discrepancy"))
+    table = lines[start + 4 : start + 8]
+    assert "| H=3 | +0.0200 [+0.0140, +0.0260] |" in table and "| H=1 | - |" in table
