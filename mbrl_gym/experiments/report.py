@@ -19,7 +19,7 @@ from mbrl_gym.common.stats import percentiles
 from mbrl_gym.experiments.paper import PAPER_RESULTS
 from mbrl_gym.planning.config import TRUE_MODEL
 
-REPORT_FILES = ("report.md", "report.json", "figure.png", "figure_mse.png")
+REPORT_FILES = ("report.md", "report.json", "figure.png", "figure_task.png", "figure_mse.png")
 
 
 @dataclasses.dataclass
@@ -255,7 +255,11 @@ def _markdown(report: Report) -> str:
         lines.append("")
     if report.failed:
         lines += ["## Failed runs", ""] + [f"- `{run_id}`: {error}" for run_id, error in report.failed.items()] + [""]
-    lines += ["Figures: `figure.png` (reward), `figure_mse.png` (model MSE, where variants have an x value).", ""]
+    lines += [
+        "Figures: `figure.png` (the planner's reward), `figure_task.png` (dm_control's), `figure_mse.png` (model MSE,"
+        " where variants have an x value).",
+        "",
+    ]
     return "\n".join(lines)
 
 
@@ -341,15 +345,22 @@ def _draw_bars(ax: Any, report: Report, task: str, metric: str, color: dict[str,
 
 
 def write_report(results_dir: str | Path) -> Report:
-    """Build the report of ``results_dir`` and write ``report.md``, ``report.json``, ``figure.png`` and (where
-    variants have x values and models) ``figure_mse.png`` into it, each atomically."""
+    """Build the report of ``results_dir`` and write ``report.md``, ``report.json``, ``figure.png`` (the planner's
+    reward), ``figure_task.png`` (dm_control's) and (where variants have x values and models) ``figure_mse.png``
+    into it, each atomically."""
     root = Path(results_dir)
     report = build_report(root)
     atomic_write_text(root / "report.md", report.markdown)
     atomic_write_json(root / "report.json", report.to_dict())
-    figure = _plot(report, "score", "normalised reward")
-    if figure is not None:
-        atomic_write_bytes(root / "figure.png", figure)
+    for name, metric, label in (
+        ("figure.png", "score", "normalised reward"),
+        # the paper's figures plot the task's own reward, which a surrogate-planned task (ball_in_cup's sparse
+        # catch, finger's spin threshold) can score far below the planner's reward
+        ("figure_task.png", "task_score", "dm_control reward (normalised)"),
+    ):
+        figure = _plot(report, metric, label)
+        if figure is not None:
+            atomic_write_bytes(root / name, figure)
     if any(v["x"] is not None for v in report.variants.values()):
         mse = _plot(report, "trajectory_mse", "0.5 s trajectory MSE", log_y=True)
         if mse is not None:

@@ -50,7 +50,7 @@ def test_rerun_skips_finished_runs_and_resumes_a_lost_one(quick_results):
 def test_report_numbers_are_the_runs_scores(quick_results):
     _, out, _ = quick_results
     report = write_report(out)
-    for name in ("report.md", "report.json", "figure.png"):
+    for name in ("report.md", "report.json", "figure.png", "figure_task.png"):
         assert (out / name).stat().st_size > 0, name
     for record in _results(out).values():
         cell = report.cells[record["variant"]]["cartpole-swingup"]
