@@ -53,7 +53,7 @@ def _cmd_envs(args: argparse.Namespace) -> int:
 
     from mbrl_gym.envs.task_spec import env_id, get_task_spec
 
-    rows = []
+    rows: list[dict[str, Any]] = []
     for domain, task in suite.ALL_TASKS:
         if args.domain and domain != args.domain:
             continue
@@ -68,6 +68,7 @@ def _cmd_envs(args: argparse.Namespace) -> int:
                 "physics_dt": spec.physics_dt,
                 "steps": spec.episode_steps(),
                 "batched_reward": reward,
+                "reward_options": {} if spec.reward is None else dict(spec.reward.option_help),
             }
         )
     if args.json:
@@ -83,6 +84,9 @@ def _cmd_envs(args: argparse.Namespace) -> int:
         f"\n{len(rows)} tasks; batched_reward: exact = dm_control's reward, surrogate = smooth stand-in for a"
         " sparse one, approx = stand-in for an unobserved quantity, none = dm_control's reward only"
     )
+    for r in rows:
+        for name, meaning in r["reward_options"].items():
+            print(f"{r['id']}: reward option {name} (--reward-option {name}=NUMBER): {meaning}")
     return 0
 
 
@@ -131,7 +135,25 @@ def _planner_overrides(args: argparse.Namespace) -> dict[str, Any]:
     overrides = {name: getattr(args, name) for name in _PLANNER_FLAGS if getattr(args, name, None) is not None}
     if getattr(args, "elite_mean", False):
         overrides["argmax"] = False
+    if getattr(args, "reward_option", None):
+        overrides["reward_options"] = dict(args.reward_option)
     return overrides
+
+
+def _reward_option(text: str) -> tuple[str, float]:
+    """``NAME=VALUE`` of ``--reward-option`` as (name, number); argparse reports the ``ValueError``."""
+    name, sep, value = text.partition("=")
+    try:
+        if not sep or not name:
+            raise ValueError
+        return name, float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected NAME=NUMBER (e.g. spin_velocity=20), got {text!r}; `mbrl-gym envs` lists each reward's options"
+        ) from None
+
+
+REWARD_OPTION_HELP = "NAME=NUMBER: an option of the task's reward the planner maximises (repeatable)"
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
@@ -537,6 +559,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--unit-pairs", action="store_true", help=UNIT_PAIRS_HELP + "; also for a model trained without")
     p.add_argument("--precision", choices=["fp32", "bf16"], help="learned model's dtype in rollouts (default fp32)")
     p.add_argument("--uncertainty-penalty", type=float, help="lambda: members' mean return - lambda x their spread")
+    p.add_argument(
+        "--reward-option", type=_reward_option, action="append", metavar="NAME=NUMBER", help=REWARD_OPTION_HELP
+    )
     p.add_argument("--threads", type=int, help=THREADS_HELP)
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_evaluate)
@@ -699,6 +724,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lr-warmup", type=int, help=LR_WARMUP_HELP)
     p.add_argument("--weight-averaging", type=float, help=WEIGHT_AVERAGING_HELP)
     p.add_argument("--uncertainty-penalty", type=float, help="planner lambda: > 0 pessimistic, < 0 optimistic")
+    p.add_argument(
+        "--reward-option", type=_reward_option, action="append", metavar="NAME=NUMBER", help=REWARD_OPTION_HELP
+    )
     p.add_argument("--optimism", type=float, default=0.0, help="lambda magnitude of the optimistic first rounds")
     p.add_argument("--optimism-rounds", type=int, default=0, help="MPC rounds planned with -|--optimism|")
     p.add_argument("--n-particles", type=int, help="override the preset's particles")

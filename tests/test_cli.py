@@ -94,3 +94,17 @@ def test_a_task_without_a_preset_runs_collect_train_evaluate_with_no_step_flags(
     assert record["env_kwargs"]["control_timestep"] == pytest.approx(0.02)
     assert json.loads((tmp_path / "ev" / "episodes.jsonl").read_text())["steps"] == 5  # 0.1 s at 0.02 s
     assert "pendulum-swingup (" in capsys.readouterr().out
+
+
+def test_evaluate_plans_with_a_reward_option_and_refuses_one_the_reward_lacks(tmp_path, capsys):
+    args = ["evaluate", "--task", "finger-spin", "--episodes", "1", "--time-limit-s", "0.03", "--n-particles", "10"]
+    args += ["--no-progress", "--threads", "1", "--reward-option", "spin_velocity=20", "--out", str(tmp_path / "ev")]
+    assert main(args) == 0
+    assert json.loads((tmp_path / "ev" / "config.json").read_text())["planner"]["reward_options"] == {
+        "spin_velocity": 20.0
+    }
+    assert main([*args[:-1], str(tmp_path / "bad"), "--reward-option", "speed=3"]) == 2
+    assert "takes no option(s) ['speed']" in capsys.readouterr().err
+    with pytest.raises(SystemExit, match="2"):  # argparse's own exit, for a malformed flag
+        main([*args[:-1], str(tmp_path / "bad"), "--reward-option", "speed"])
+    assert "expected NAME=NUMBER" in capsys.readouterr().err

@@ -54,7 +54,7 @@ from mbrl_gym.common.timesteps import multiple_of
 from mbrl_gym.common.versions import library_versions, machine_record
 from mbrl_gym.data.episode import Episode, EpisodeRecorder
 from mbrl_gym.data.wrappers import derive_seed
-from mbrl_gym.envs.task_spec import TaskSpec, get_task_spec
+from mbrl_gym.envs.task_spec import TaskSpec, get_task_spec, task_reward
 from mbrl_gym.models.checkpoint import load_model, model_bytes
 from mbrl_gym.models.config import ModelConfig
 from mbrl_gym.models.data import MixedWindowSampler, Trajectories, WindowSampler
@@ -124,6 +124,10 @@ class MPCAgent:
             self._start_model = self._load_init_model(self.init_model, config.model)
             config = config.replace(model=self._start_model.config)
         self.config = config.resolved(self.control_dt)
+        assert self.config.planner is not None
+        # What the planner maximises (and the terminal value learns to sum): the task's reward with the
+        # planner's options; the episodes' recorded rewards stay the environment's.
+        self.planning_reward = task_reward(self.spec.name, self.config.planner.reward_options)
         if self.config.own_data_fraction is not None and init_dataset is None:
             raise ValueError(
                 "AgentConfig.own_data_fraction shares each batch between an initial dataset and the agent's own "
@@ -373,10 +377,10 @@ class MPCAgent:
 
     def _mpc(self, mpc_round: int, seed: int) -> MPCPolicy:
         """MPC with the current model, as planned in round ``mpc_round``, seeded with ``seed``."""
-        assert self.model is not None and self.spec.reward is not None
+        assert self.model is not None
         dynamics = LearnedDynamics(
             self.model,
-            self.spec.reward,
+            self.planning_reward,
             self.spec.action_low,
             self.spec.action_high,
             action_substeps=self._action_substeps(),
@@ -472,12 +476,12 @@ class MPCAgent:
     def _fit_value(self, round_index: int, data: Trajectories) -> dict[str, float]:
         """Refit the terminal value on ``data`` (every episode, at the model's step) from the previous round's,
         save it with the round's model; the metrics for the round's row."""
-        assert self.config.value is not None and self.spec.reward is not None
+        assert self.config.value is not None
         value_config = self.config.value.replace(seed=derive_seed(self.config.seed, _VALUE_STREAM, round_index) % 2**31)
         terminated = [bool(e.terminations[-1]) for e in self.episodes]
         started = time.perf_counter()
         fit = fit_value(
-            data, reward=self.spec.reward, config=value_config, warm_start=self.value, terminated=terminated
+            data, reward=self.planning_reward, config=value_config, warm_start=self.value, terminated=terminated
         )
         self.value = fit.value
         if self.folder is not None:

@@ -6,7 +6,9 @@ NumPy arrays (the environment) and on torch tensors (the planner) of shape ``[..
 
 Domains register a factory per task with ``register_reward``; the factory receives a
 ``RewardContext`` (layout, action size and the dm_control physics, to read model constants
-such as target sizes) and returns a ``TaskReward``.
+such as target sizes) and returns a ``TaskReward``. A reward class may take keyword options (a
+planning objective other than dm_control's threshold, say); it lists them in ``option_help``, and
+``envs.task_spec.task_reward`` builds it with them, refusing names it does not list.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ from __future__ import annotations
 import abc
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 
@@ -49,15 +51,19 @@ class TaskReward(abc.ABC):
             dm_control uses a quantity the observation lacks and a stand-in from the observation
             replaces it.
         description: one line on what is rewarded and how it differs from dm_control's reward.
+        option_help: the keyword options the class takes, each with its meaning and unit (empty: none).
+        options: the options this instance was built with (empty: the defaults).
     """
 
     kind: RewardFidelity = "exact"
     description: str = ""
+    option_help: ClassVar[dict[str, str]] = {}
 
     def __init__(self, layout: ObservationLayout, action_dim: int):
         self.layout = layout
         self.obs_dim = layout.dim
         self.action_dim = action_dim
+        self.options: dict[str, float] = {}
 
     @abc.abstractmethod
     def compute(self, next_obs: Array, action: Array) -> Array:
@@ -88,10 +94,12 @@ class TaskReward(abc.ABC):
         return next_obs[..., self.layout[key]]
 
     def __repr__(self) -> str:
-        return f"{type(self).__name__}({self.kind}: {self.description})"
+        options = "".join(f", {name}={value:g}" for name, value in sorted(self.options.items()))
+        return f"{type(self).__name__}({self.kind}: {self.description}{options})"
 
 
-RewardFactory = Callable[[RewardContext], TaskReward]
+# Called as factory(ctx, **options); a factory that takes options says which in an ``option_help`` dict.
+RewardFactory = Callable[..., TaskReward]
 _FACTORIES: dict[tuple[str, str], RewardFactory] = {}
 
 

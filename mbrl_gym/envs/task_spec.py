@@ -5,6 +5,7 @@ from __future__ import annotations
 import difflib
 import functools
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -204,3 +205,40 @@ def _cached_spec(domain: str, task: str) -> TaskSpec:
 def get_task_spec(name: str) -> TaskSpec:
     """The ``TaskSpec`` of ``name`` (``cartpole-swingup`` or ``mbrl_gym/cartpole-swingup-v0``)."""
     return _cached_spec(*parse_task_name(name))
+
+
+def task_reward(name: str, options: Mapping[str, float] | None = None) -> TaskReward:
+    """The batched reward of task ``name``, built with the reward class's keyword ``options`` (its
+    ``option_help`` lists them); without options, the spec's own (``get_task_spec(name).reward``).
+
+    ``ValueError`` for a task without a batched reward or an option its reward does not take.
+    """
+    spec = get_task_spec(name)
+    if spec.reward is None:
+        raise ValueError(
+            f"{spec.name} has no batched reward, so it cannot be planned with; `mbrl-gym envs` lists each task's "
+            "batched_reward"
+        )
+    if not options:
+        return spec.reward
+    return _reward_with_options(spec.domain, spec.task, tuple(sorted(options.items())))
+
+
+@functools.cache
+def _reward_with_options(domain: str, task: str, options: tuple[tuple[str, float], ...]) -> TaskReward:
+    factory = reward_factory(domain, task)
+    assert factory is not None  # task_reward checked the spec's reward
+    accepted: dict[str, str] = getattr(factory, "option_help", {})
+    unknown = sorted(name for name, _ in options if name not in accepted)
+    if unknown:
+        takes = "; ".join(f"{k}: {v}" for k, v in accepted.items()) if accepted else "none"
+        raise ValueError(f"{domain}-{task}'s reward takes no option(s) {unknown}; the options it takes: {takes}")
+    env, _ = load_dm_env(domain, task)
+    try:
+        layout = ObservationLayout.from_spec(env.observation_spec())
+        action_dim = int(np.prod(env.action_spec().shape))
+        reward = factory(RewardContext(domain, task, layout, action_dim, env.physics, env.task), **dict(options))
+    finally:
+        env.close()
+    reward.options = dict(options)
+    return reward

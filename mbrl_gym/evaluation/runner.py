@@ -164,6 +164,7 @@ def _learned_dynamics(config: EvaluationConfig, planner: PlannerConfig, task: st
         seed=config.seed,
         precision=planner.precision,
         project_unit_pairs=config.project_unit_pairs,
+        reward_options=planner.reward_options,
     )
 
 

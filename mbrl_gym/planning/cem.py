@@ -97,6 +97,13 @@ class CEMPlanner:
                 f"{dynamics_precision!r}; give both the same (LearnedDynamics(..., precision=...)), the simulator "
                 "runs in 'fp32' only"
             )
+        reward_options = getattr(dynamics.reward, "options", {})
+        if config.reward_options != reward_options:
+            raise ValueError(
+                f"PlannerConfig.reward_options is {config.reward_options} but {type(dynamics).__name__} scores with a "
+                f"reward built with {reward_options}; build the dynamics with the planner's "
+                "(SimulatorDynamics(..., reward_options=...), LearnedDynamics.from_checkpoint(..., reward_options=...))"
+            )
         self.dynamics = dynamics
         self.config = config
         if terminal_value is not None:

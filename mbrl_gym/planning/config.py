@@ -15,7 +15,7 @@ TRUE_MODEL = "true"
 Precision = Literal["fp32", "bf16"]
 
 # PlannerConfig fields added after configs were first recorded, with the value those records planned with.
-_ADDED_FIELDS: dict[str, Any] = {"precision": "fp32", "uncertainty_penalty": 0.0, "discount": 1.0}
+_ADDED_FIELDS: dict[str, Any] = {"precision": "fp32", "uncertainty_penalty": 0.0, "discount": 1.0, "reward_options": {}}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,6 +50,10 @@ class PlannerConfig(JsonConfig):
             the rewards undiscounted; a learned terminal value needs the gamma it was trained with
             (``mbrl_gym.agents.value.check_value_matches``), or the plan's rewards and V are on
             different scales.
+        reward_options: keyword options of the task's reward that the planner maximises
+            (``envs.task_spec.task_reward``; each reward class's ``option_help`` lists its own, e.g.
+            finger-spin's ``{"spin_velocity": 20.0}``, rad/s). Empty (the paper): the task's reward as it
+            is. The environment's own rewards, and so every reported score, are unchanged.
     """
 
     horizon_s: float = 1.0
@@ -66,6 +70,7 @@ class PlannerConfig(JsonConfig):
     precision: Precision = "fp32"
     uncertainty_penalty: float = 0.0
     discount: float = 1.0
+    reward_options: dict[str, float] = dataclasses.field(default_factory=dict)
 
     def _validate(self) -> None:
         self._require_positive_seconds("horizon_s", "point_dt", "replan_interval_s", "dynamics_dt")
@@ -84,9 +89,9 @@ class PlannerConfig(JsonConfig):
             )
 
     def to_dict(self) -> dict[str, Any]:
-        """The fields as a dict; fields added later (``precision``, ``uncertainty_penalty``, ``discount``)
-        only where they differ from their defaults, so the records and hashes of configs from before they
-        existed (evaluation folders, experiment caches) still match."""
+        """The fields as a dict; fields added later (``precision``, ``uncertainty_penalty``, ``discount``,
+        ``reward_options``) only where they differ from their defaults, so the records and hashes of configs
+        from before they existed (evaluation folders, experiment caches) still match."""
         fields = super().to_dict()
         for name, default in _ADDED_FIELDS.items():
             if fields[name] == default:

@@ -9,7 +9,7 @@ import torch
 
 from mbrl_gym.common.device import resolve_device
 from mbrl_gym.envs.rewards import TaskReward
-from mbrl_gym.envs.task_spec import get_task_spec
+from mbrl_gym.envs.task_spec import get_task_spec, task_reward
 from mbrl_gym.models.checkpoint import load_model
 from mbrl_gym.models.ensemble import DynamicsEnsemble
 from mbrl_gym.planning.config import Precision
@@ -86,6 +86,7 @@ class LearnedDynamics(Dynamics):
         task: str | None = None,
         device: str | None = None,
         project_unit_pairs: bool = False,
+        reward_options: dict[str, float] | None = None,
         **kwargs,
     ) -> LearnedDynamics:
         """Load a trained model (``model.pt`` or its folder) with its task's reward and bounds.
@@ -94,7 +95,8 @@ class LearnedDynamics(Dynamics):
         (transfer between walker tasks) if its observation and action sizes match and it has a
         batched reward (``ValueError`` otherwise). ``project_unit_pairs`` keeps the model's predictions of
         the task's (cosine, sine) pairs on the unit circle (``ModelConfig.unit_pairs``), also for a model
-        trained without it.
+        trained without it. ``reward_options`` builds the task's reward with those keyword options
+        (``PlannerConfig.reward_options``, ``envs.task_spec.task_reward``).
         """
         resolved = resolve_device("cpu" if device is None else device)
         model, meta = load_model(path, resolved)
@@ -118,7 +120,7 @@ class LearnedDynamics(Dynamics):
             model = model.with_config(unit_pairs=spec.require_unit_pairs("project_unit_pairs"))
         return cls(
             model,
-            spec.reward,
+            task_reward(spec.name, reward_options),
             spec.action_low,
             spec.action_high,
             action_substeps=int(meta.get("action_substeps", 1)),

@@ -386,7 +386,10 @@ def true_model_policy(
     bases = [e.unwrapped for e in envs]
     spec = bases[0].spec_task
     config = planner_preset(spec.name) if config is None else config
-    dynamics = [SimulatorDynamics(b, dt=config.dynamics_dt, n_threads=n_threads) for b in bases]
+    dynamics = [
+        SimulatorDynamics(b, dt=config.dynamics_dt, n_threads=n_threads, reward_options=config.reward_options)
+        for b in bases
+    ]
     return MPCPolicy(dynamics, config, bases[0].control_dt, terminal_value, seed, tensorboard_log, env=env)
 
 
@@ -413,8 +416,9 @@ def learned_model_policy(
         seed: seeds the planner's sampling and the stochastic model's noise.
         device: torch device of the model (default CPU).
 
-    A model loaded from a path rolls out in ``config.precision``; a ``LearnedDynamics`` given
-    must already be in it (``ValueError`` otherwise).
+    A model loaded from a path rolls out in ``config.precision`` and scores with the reward of
+    ``config.reward_options``; a ``LearnedDynamics`` given must already do both (``ValueError``
+    otherwise).
     """
     from mbrl_gym.planning.config import planner_preset
     from mbrl_gym.planning.learned import LearnedDynamics
@@ -422,7 +426,13 @@ def learned_model_policy(
     if isinstance(model, LearnedDynamics):
         dynamics = model
     else:
-        dynamics = LearnedDynamics.from_checkpoint(model, task=task, device=device, seed=0 if seed is None else seed)
+        dynamics = LearnedDynamics.from_checkpoint(
+            model,
+            task=task,
+            device=device,
+            seed=0 if seed is None else seed,
+            reward_options=None if config is None else config.reward_options,
+        )
     if config is None:
         preset_task = task or dynamics.task
         if preset_task is None:

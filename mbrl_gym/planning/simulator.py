@@ -11,7 +11,7 @@ import torch
 from mbrl_gym.common.threads import check_threads, default_threads
 from mbrl_gym.envs.dmc_env import FULL_PHYSICS, DMCEnv
 from mbrl_gym.envs.observers import BatchedFields, observer_for
-from mbrl_gym.envs.task_spec import check_control_dt
+from mbrl_gym.envs.task_spec import check_control_dt, task_reward
 from mbrl_gym.planning.dynamics import Dynamics, Rollout
 
 # Before a rollout, positions, velocities and their sensors are brought up to date at the start
@@ -43,11 +43,19 @@ class SimulatorDynamics(Dynamics):
         dt: seconds per rollout step, a multiple of the physics step; default the env's control step.
         n_threads: threads of the MuJoCo pool; default the thread policy
             (``mbrl_gym.common.threads.default_threads``).
+        reward_options: keyword options of the task's reward that rollouts are scored with
+            (``PlannerConfig.reward_options``); default none, the environment's own batched reward.
     """
 
     bound_to_env = True
 
-    def __init__(self, env: gym.Env, dt: float | None = None, n_threads: int | None = None):
+    def __init__(
+        self,
+        env: gym.Env,
+        dt: float | None = None,
+        n_threads: int | None = None,
+        reward_options: dict[str, float] | None = None,
+    ):
         base = env.unwrapped
         if not isinstance(base, DMCEnv):
             raise TypeError(f"SimulatorDynamics needs an mbrl_gym DMCEnv, got {type(base).__name__}")
@@ -66,7 +74,7 @@ class SimulatorDynamics(Dynamics):
         self.env = base
         self.spec = spec
         self.observer = observer
-        self.reward = spec.reward
+        self.reward = task_reward(spec.name, reward_options) if reward_options else spec.reward
         self.obs_dim = spec.obs_dim
         self.action_dim = spec.action_dim
         self.action_low, self.action_high = spec.action_low, spec.action_high

@@ -580,3 +580,18 @@ def test_own_data_too_short_for_a_held_out_block_trains_whole_and_the_dataset_va
     agent.episodes = [agent.episodes[0]] * 3 + [own]  # after 3 given ones: its block 2 is held out
     sampler, test_shares = agent._mixture(10)
     assert [w for _, w in test_shares] == [0.75, 0.25] and len(sampler.sources[1].obs) < 31
+
+
+def test_learn_plans_with_the_reward_options_and_records_them(tmp_path, capsys):
+    from mbrl_gym.cli import main
+
+    out = tmp_path / "run"
+    args = ["learn", "--task", "finger-spin", "--timesteps", "20", "--time-limit-s", "0.1", "--updates-per-round", "5"]
+    args += ["--n-particles", "8", "--reward-option", "spin_velocity=20", "--out", str(out), "--no-progress"]
+    assert main([*args, "--threads", "1"]) == 0
+    assert "(MPC, model of round 0)" in capsys.readouterr().out
+    agent = MPCAgent.load(out, verbose=0)
+    assert agent.config.planner.reward_options == {"spin_velocity": 20.0}
+    assert agent.planning_reward.options == {"spin_velocity": 20.0} and agent.planning_reward.spin_velocity == 20.0
+    # The episodes keep the environment's own reward (dm_control's 15 rad/s surrogate), not the planner's.
+    assert agent.spec.reward.options == {} and agent.predict(agent.episodes[-1].observations[0])[0].shape == (2,)

@@ -12,6 +12,7 @@ from hypothesis.extra.numpy import arrays
 
 from mbrl_gym.envs import get_task_spec
 from mbrl_gym.envs.rewards import RewardFidelity
+from mbrl_gym.envs.task_spec import task_reward
 
 EXACT_TASKS = [
     "cartpole-swingup",
@@ -211,3 +212,31 @@ def test_ball_in_cup_surrogate_reward_is_one_in_cup_and_falls_with_distance():
     assert all(a >= b for a, b in zip(rewards, rewards[1:], strict=False))
     assert rewards[-1] < 0.1
     env.close()
+
+
+def test_finger_spin_spin_velocity_option_moves_where_the_reward_reaches_one():
+    spec = get_task_spec("finger-spin")
+    velocity = spec.layout["velocity"]
+    hinge = np.array([-30.0, -20.0, -15.0, -10.0, 0.0, 5.0])
+    obs = np.zeros((len(hinge), spec.obs_dim))
+    obs[:, velocity.start + 2] = hinge
+    margin = task_reward("finger-spin", {"spin_velocity": 20.0})
+    # 1 only at 20 rad/s and faster, where dm_control's sparse reward (1 at 15 and faster) is 1 as well.
+    np.testing.assert_allclose(margin(obs, np.zeros((6, 2))), [1.0, 1.0, 0.75, 0.5, 0.0, 0.0], atol=1e-12)
+    assert margin.options == {"spin_velocity": 20.0} and "20 rad/s" in repr(margin)
+    # The spec's reward is untouched, and no options give it back.
+    assert spec.reward.options == {} and spec.reward.spin_velocity == 15.0
+    assert task_reward("finger-spin") is spec.reward and task_reward("finger-spin", {}) is spec.reward
+    torch_obs = torch.as_tensor(obs, dtype=torch.float32)
+    np.testing.assert_allclose(margin(torch_obs, torch.zeros(6, 2)).numpy(), margin(obs, np.zeros((6, 2))), atol=1e-6)
+
+
+def test_reward_options_a_reward_does_not_take_are_refused_by_name():
+    with pytest.raises(ValueError, match=r"finger-spin's reward takes no option\(s\) \['speed'\].*spin_velocity"):
+        task_reward("finger-spin", {"speed": 20.0})
+    with pytest.raises(ValueError, match=r"cartpole-swingup's reward takes no option.*takes: none"):
+        task_reward("cartpole-swingup", {"spin_velocity": 20.0})
+    with pytest.raises(ValueError, match="positive speed in rad/s"):
+        task_reward("finger-spin", {"spin_velocity": 0.0})
+    with pytest.raises(ValueError, match="has no batched reward"):
+        task_reward("swimmer-swimmer6", {"spin_velocity": 20.0})

@@ -183,3 +183,12 @@ def test_a_terminal_value_of_the_wrong_shape_is_refused():
     planner = CEMPlanner(PointDynamics(n_members=2), config(n_iterations=1), terminal_value=lambda o: o[0, :, 0])
     with pytest.raises(ValueError, match=r"one value per member and sequence, \(2, 200\)"):
         planner.plan(torch.zeros(1))
+
+
+def test_reward_options_are_recorded_only_where_set_and_must_match_the_dynamics_reward():
+    assert "reward_options" not in PlannerConfig().to_dict()
+    margin = PlannerConfig(reward_options={"spin_velocity": 20})
+    assert margin.reward_options == {"spin_velocity": 20.0}
+    assert PlannerConfig.from_dict(margin.to_dict()) == margin
+    with pytest.raises(ValueError, match="reward_options is .*spin_velocity.* reward built with \\{\\}"):
+        CEMPlanner(PointDynamics(), config(reward_options={"spin_velocity": 20.0}))

@@ -1,5 +1,6 @@
 """SimulatorDynamics against stepping the Gymnasium environment with the same actions."""
 
+import mujoco
 import numpy as np
 import pytest
 import torch
@@ -121,3 +122,23 @@ def test_bad_inputs_give_clear_errors():
         SimulatorDynamics(make_dmc_env("cheetah-run"))
     with pytest.raises(ValueError, match="not a whole multiple"):
         SimulatorDynamics(env, dt=0.015)
+
+
+def test_reward_options_score_rollouts_with_the_planners_objective():
+    # A spinner turning at 18 rad/s: dm_control's goal (15) is met, the 20 rad/s objective is not.
+    env = make_dmc_env("finger-spin", control_timestep=0.01)
+    env.reset(seed=0)
+    env.physics.named.data.qvel["hinge"] = -18.0
+    mujoco.mj_forward(env.model, env.data)
+    obs = env.observation()
+    actions = torch.zeros(1, 3, 2)
+    plain = SimulatorDynamics(env, n_threads=1)
+    margin = SimulatorDynamics(env, n_threads=1, reward_options={"spin_velocity": 20.0})
+    assert margin.reward.options == {"spin_velocity": 20.0} and plain.reward.options == {}
+    plain_rollout = plain.rollout(plain.start_state(obs), actions)
+    margin_rollout = margin.rollout(margin.start_state(obs), actions)
+    torch.testing.assert_close(plain_rollout.observations, margin_rollout.observations)
+    hinge = margin_rollout.observations[0, 0, :, env.spec_task.layout["velocity"].start + 2].double()
+    assert bool((hinge < -15).all() and (hinge > -20).all())
+    torch.testing.assert_close(plain_rollout.rewards[0, 0].double(), torch.ones(3, dtype=torch.float64))
+    torch.testing.assert_close(margin_rollout.rewards[0, 0].double(), -hinge / 20.0, rtol=0, atol=1e-6)

@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import math
+
 import mujoco
 import numpy as np
 from dm_control.suite import finger as dm_finger
@@ -17,14 +19,28 @@ class FingerSpinReward(TaskReward):
 
     The distance to the goal set is ``hinge_velocity + 15`` rad/s; the reward falls linearly
     over a margin of 15 rad/s, so it equals ``clip(-hinge_velocity / 15, 0, 1)``.
+
+    Option ``spin_velocity`` (rad/s) moves the speed where the reward reaches 1. Above dm_control's
+    15 it is a planning objective with a margin: a planner on a learned model that aims at exactly
+    15 rad/s spends the steps where the model's error puts the spinner under it at dm_control's 0.
     """
 
     kind = "surrogate"
     description = "surrogate: 1 at hinge velocity <= -15 rad/s, falling linearly to 0 at rest"
+    option_help = {
+        "spin_velocity": "spinner speed in rad/s where the reward reaches 1 (dm_control's goal: 15); above 15 the "
+        "planner aims with a margin over dm_control's threshold"
+    }
 
-    def __init__(self, ctx: RewardContext):
+    def __init__(self, ctx: RewardContext, spin_velocity: float | None = None):
         super().__init__(ctx.layout, ctx.action_dim)
-        self.spin_velocity = dm_finger._SPIN_VELOCITY
+        self.spin_velocity = float(dm_finger._SPIN_VELOCITY if spin_velocity is None else spin_velocity)
+        if not (math.isfinite(self.spin_velocity) and self.spin_velocity > 0):
+            raise ValueError(f"finger-spin's spin_velocity must be a positive speed in rad/s, got {spin_velocity!r}")
+        if spin_velocity is not None:
+            self.description = (
+                f"surrogate: 1 at hinge velocity <= -{self.spin_velocity:g} rad/s, falling linearly to 0 at rest"
+            )
 
     def compute(self, next_obs: Array, action: Array) -> Array:
         hinge_velocity = self.obs(next_obs, "velocity")[..., 2]
