@@ -1,9 +1,10 @@
-"""What an ``MPCAgent`` does each round (``AgentConfig``): its data, model, training and planner, by round."""
+"""The agents' configs: what an ``MPCAgent`` does each round (``AgentConfig``: its data, model, training and
+planner, by round), and how a teacher is distilled into a student (``DistillConfig``)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 from mbrl_gym.agents.value import ValueConfig
 from mbrl_gym.common.config import JsonConfig
@@ -198,3 +199,159 @@ class AgentConfig(JsonConfig):
         if 1 <= mpc_round <= len(schedule):
             return self.planner.replace(uncertainty_penalty=schedule[mpc_round - 1])
         return self.planner
+
+
+@dataclass(frozen=True)
+class DistillConfig(JsonConfig):
+    """How a teacher is distilled (defaults sized for cartpole-swingup at a 0.01 s control step).
+
+    The cost of a run is the teacher's: every collected step is one teacher ``predict``, about 0.15 s
+    for the Table 1 cartpole planner on a learned model (0.2-0.25 s on a busy 2-core machine), so a
+    1000-step episode is ~2.5-4 min. The defaults label 2800 states, ~10-13 min: 2 whole teacher episodes
+    (swing-up and balance) for the first fit, then 2 DAgger iterations of one 4 s episode; fitting and
+    scoring 4 candidates per iteration add ~5 min. Measured on cartpole-swingup with a learned-model MPC
+    teacher (docs in the fields below): a student's score depends more on its seed than on anything else
+    (the students are bimodal, teacher-level or failing), so candidates are ranked in the env; the DAgger
+    iterations of three runs (4 whole episodes; 10 of 4 s; 2 of 4 s) scored below the BC student they started
+    from (the teacher's labels on the students' states were 41-58% saturated at the bounds, against 6% on its
+    own, and uncorrelated with the students' actions: the learned model is off its data there), so
+    the defaults spend little teacher time on them, and ``keep="best"`` returns the BC student where they
+    do not help.
+
+    Attributes:
+        iterations: DAgger iterations after the first (behaviour-cloning) fit; 0 is plain BC.
+        bc_episodes: teacher-driven episodes labelled for the first fit (iteration 0) where ``distill``
+            gets no ``initial`` data.
+        episodes_per_iteration: episodes collected (and labelled by the teacher) per DAgger iteration.
+        epochs: passes over the aggregated data per fit. The student is warm-started from the previous
+            iteration's, so later fits refine; the updates per fit grow with the data (a fixed count would
+            leave the later, larger datasets underfitted). 200: the best of 4 BC students scored 764 at 100
+            epochs and 861 at 200 on the same states (the training MSE plateaus near 0.025-0.04, the CEM's own
+            jitter); ~25 s per fit of 2000 states on one core.
+        batch_size: states per gradient step.
+        learning_rate: Adam's step size, kept across iterations (as is Adam's state).
+        hidden_sizes: the student MLP's hidden layer widths (ReLU, SB3's TD3 actor); 256 x 256 predicts in
+            well under a millisecond.
+        beta0: probability that the teacher's action is executed at a step of DAgger iteration 1, mixed per
+            step (the classic beta * teacher + (1 - beta) * student); iteration 0 is the teacher alone
+            (beta = 1). Half teacher at first keeps the first student's episodes near the swing-up the
+            teacher does, where labels matter most, while half the decisions already expose the student's
+            own drift.
+        beta_decay: beta of iteration i >= 1 is ``beta0 * beta_decay ** (i - 1)`` (0.5: 0.5, 0.25, 0.125,
+            ...), so the last iterations label nearly pure student trajectories (the states the distilled
+            policy will meet).
+        collect_steps: at most this many steps per DAgger episode (None: the env's whole episode; the BC
+            episodes always run whole). On cartpole the students' errors are in the swing-up (they swung up 2-3 s
+            later than the teacher, then balanced), so 4 s episodes spend the teacher's time where the
+            corrections are. Their ``collected_scores`` cover those steps only.
+        eval_episodes: student-only episodes after each fit, for the student's score per iteration (no
+            teacher in them, so they cost only simulation, ~3 s each on cartpole). 5: one student's scores
+            differed by up to 540 points between reset seeds in the first run, and ``keep="best"`` ranks by them.
+        eval_seed: reset seed of the first evaluation episode (then ``eval_seed + 1``, ...), the same at
+            every iteration so the scores compare.
+        candidates: students fitted per iteration, the one with the best score kept (training goes on from it):
+            candidate 0 continues from the previous iteration's, the others start from fresh weights. Fitting
+            and scoring cost no teacher time. 4: cartpole's BC students on the same 2000 teacher states scored
+            182 to 861 (means of 5 episodes) from student seed and epochs alone, each either teacher-level on
+            nearly every episode or failing on nearly every one; the best of 4 was 764 at 100 epochs, 861 at 200.
+            The ranking fits the evaluation seeds too: a run's kept student scored 825 on them and 506 on three
+            other reset seeds (cartpole's swing-up outcome turns on tiny initial differences); more
+            ``eval_episodes`` make it less so, at ~3 s each.
+        keep: which iteration's student ``distill`` returns and saves as ``student.zip``: ``"best"``, the highest
+            ``student_score`` (the later of equals), as DAgger's guarantee is for the best policy of the
+            sequence, not the last (cartpole's students swing between iterations by hundreds of points);
+            ``"last"``, the last. Training always continues from the last. Without ``eval_episodes``: the last.
+        timing_observations: observations (the last collected episode's first ones) on which the student's
+            and the teacher's ``predict`` are timed at the end; 0 skips the timing.
+        teacher_noise: standard deviation of Gaussian noise added to the teacher's action wherever it is the one
+            executed (every step of the BC episodes after ``clean_bc_episodes``, the ``beta`` share of DAgger's),
+            in units of half the action range (the student's [-1, 1] scale), clipped to the bounds; the label stays
+            the teacher's clean action (DART, Laskey et al. 2017). 0 (the default) executes the teacher's actions
+            as they are. With noise the collected episodes' scores (``teacher_scores`` in the summary) are the
+            noisy teacher's, not the teacher's.
+        clean_bc_episodes: the first this-many BC episodes execute the teacher's actions without
+            ``teacher_noise`` (the rest of ``bc_episodes`` carry it), so the first fit sees both the states the
+            teacher itself visits and the perturbed states it recovers from. Measured on cartpole-swingup (the
+            same teacher's labels, 4 student candidates, 10 held-out episodes): 2 clean episodes alone and 4 noisy
+            ones alone each left students that failed 3 of 10 episodes (means 655 and 665), the 2 clean and the
+            4 noisy together 827 and 828 (two student seeds, no episode below 822); but a run of 2 clean and 4
+            other noisy episodes failed (363), and one of 10 episodes, 4 clean (``bc_episodes=10,
+            clean_bc_episodes=4, teacher_noise=0.3, iterations=0``), scored 1.02x its teacher: the setting to
+            start from on a new task. 0 (the default): all noisy.
+        seed: seeds the student's initial weights, its minibatches, the beta coin flips, the teacher noise, the
+            collection episodes' reset seeds (``seed + 1000 * iteration + episode``) and an ``MPCPolicy``
+            teacher's sampling per episode.
+    """
+
+    iterations: int = 2
+    bc_episodes: int = 2
+    episodes_per_iteration: int = 1
+    epochs: int = 200
+    batch_size: int = 256
+    learning_rate: float = 1e-3
+    hidden_sizes: tuple[int, ...] = (256, 256)
+    beta0: float = 0.5
+    beta_decay: float = 0.5
+    collect_steps: int | None = 400
+    eval_episodes: int = 5
+    eval_seed: int = 10_000
+    timing_observations: int = 100
+    candidates: int = 4
+    keep: Literal["best", "last"] = "best"
+    teacher_noise: float = 0.0
+    clean_bc_episodes: int = 0
+    seed: int = 0
+
+    def _validate(self) -> None:
+        name = type(self).__name__
+        if self.teacher_noise < 0:
+            raise ValueError(f"{name}.teacher_noise must be >= 0 (a standard deviation), got {self.teacher_noise}")
+        for counted in ("iterations", "eval_episodes", "timing_observations", "bc_episodes", "clean_bc_episodes"):
+            if getattr(self, counted) < 0:
+                raise ValueError(f"{name}.{counted} must be >= 0, got {getattr(self, counted)}")
+        if self.clean_bc_episodes > 0 and self.teacher_noise == 0:
+            raise ValueError(
+                f"{name}.clean_bc_episodes = {self.clean_bc_episodes} needs teacher_noise > 0 (without noise every "
+                "episode is clean): set teacher_noise, or leave clean_bc_episodes at 0"
+            )
+        if self.clean_bc_episodes > self.bc_episodes:
+            raise ValueError(
+                f"{name}.clean_bc_episodes = {self.clean_bc_episodes} is more than bc_episodes = {self.bc_episodes}: "
+                "it counts the first BC episodes that run without the teacher noise"
+            )
+        if self.collect_steps is not None and self.collect_steps < 1:
+            raise ValueError(f"{name}.collect_steps must be >= 1 or None (whole episodes), got {self.collect_steps}")
+        if self.candidates > 1 and self.eval_episodes == 0:
+            raise ValueError(
+                f"{name}.candidates = {self.candidates} needs eval_episodes >= 1 (candidates are ranked by their "
+                "score); set candidates = 1 or give evaluation episodes"
+            )
+        for positive in ("episodes_per_iteration", "epochs", "batch_size", "candidates"):
+            if getattr(self, positive) < 1:
+                raise ValueError(f"{name}.{positive} must be >= 1, got {getattr(self, positive)}")
+        if not self.learning_rate > 0:
+            raise ValueError(f"{name}.learning_rate must be > 0, got {self.learning_rate}")
+        if any(width < 1 for width in self.hidden_sizes):
+            raise ValueError(f"{name}.hidden_sizes must be positive layer widths, got {self.hidden_sizes}")
+        for probability in ("beta0", "beta_decay"):
+            if not 0 <= getattr(self, probability) <= 1:
+                raise ValueError(f"{name}.{probability} must be in [0, 1], got {getattr(self, probability)}")
+        if self.seed < 0 or self.eval_seed < 0:
+            raise ValueError(f"{name}.seed and {name}.eval_seed must be >= 0 (reset seeds), got {self.seed}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """The fields as a dict; ``teacher_noise`` and ``clean_bc_episodes`` only where they are not 0 (they came
+        later), so the folders of runs made before them still resume."""
+        fields = super().to_dict()
+        for later in ("teacher_noise", "clean_bc_episodes"):
+            if fields[later] == 0:
+                del fields[later]
+        return fields
+
+    def beta(self, iteration: int) -> float:
+        """Probability that the teacher's action is executed at a step of ``iteration`` (0: BC, the teacher)."""
+        return 1.0 if iteration == 0 else self.beta0 * self.beta_decay ** (iteration - 1)
+
+    def episode_seed(self, iteration: int, episode: int) -> int:
+        """The reset seed of collection episode ``episode`` of ``iteration``."""
+        return self.seed + 1000 * iteration + episode

@@ -8,10 +8,9 @@ those labels to the data and fits the student again. ``DistillConfig.teacher_noi
 remedy (DART): the teacher's executed actions are perturbed, its labels are not, so its data already
 hold the states next to its own path and the actions that lead back to it.
 
-The student is the actor of an SB3 ``TD3`` (a deterministic MLP squashed by tanh to [-1, 1], which
-``predict`` maps to the env's bounds), so ``TD3.load(path).predict(obs, deterministic=True)`` runs it
-with no planner and no mbrl_gym code. TD3 is the SB3 class whose policy is exactly a deterministic
-actor; SAC or PPO would carry a Gaussian head that cloning leaves untrained (see ``build_student``).
+The student is the actor of an SB3 ``TD3`` (``agents.student``), so ``TD3.load(path).predict(obs,
+deterministic=True)`` runs it with no planner and no mbrl_gym code; the schedule is a ``DistillConfig``
+(``agents.config``).
 
 ``distill`` is generic: the teacher is anything with SB3's ``predict`` (an ``MPCPolicy``, an agent),
 called once per step along each episode with ``episode_start`` at its first step, so a planner's warm
@@ -27,22 +26,20 @@ import io
 import json
 import math
 import time
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
 import torch
-from torch import nn
 
-from mbrl_gym.common.config import JsonConfig
+from mbrl_gym.agents.config import DistillConfig
+from mbrl_gym.agents.student import PredictTimings, Student, build_student, time_predict
 from mbrl_gym.common.io import atomic_write_bytes
 from mbrl_gym.common.run_folder import RunFolder
 from mbrl_gym.data.rollout import Predictor, record_episode
 from mbrl_gym.data.wrappers import derive_seed
-from mbrl_gym.models.ensemble import Standardizer
 from mbrl_gym.planning.mpc_policy import MPCPolicy
 
 if TYPE_CHECKING:
@@ -64,190 +61,6 @@ ITERATIONS_DIR = "iterations"
 # A teacher's action may exceed the env's bounds by this fraction of the range (float32 rounding of a
 # clipped action) before it is refused.
 BOUNDS_TOLERANCE = 1e-5
-
-
-@dataclass(frozen=True)
-class DistillConfig(JsonConfig):
-    """How a teacher is distilled (defaults sized for cartpole-swingup at a 0.01 s control step).
-
-    The cost of a run is the teacher's: every collected step is one teacher ``predict``, about 0.15 s
-    for the Table 1 cartpole planner on a learned model (0.2-0.25 s on a busy 2-core machine), so a
-    1000-step episode is ~2.5-4 min. The defaults label 2800 states, ~10-13 min: 2 whole teacher episodes
-    (swing-up and balance) for the first fit, then 2 DAgger iterations of one 4 s episode; fitting and
-    scoring 4 candidates per iteration add ~5 min. Measured on cartpole-swingup with a learned-model MPC
-    teacher (docs in the fields below): a student's score depends more on its seed than on anything else
-    (the students are bimodal, teacher-level or failing), so candidates are ranked in the env; the DAgger
-    iterations of three runs (4 whole episodes; 10 of 4 s; 2 of 4 s) scored below the BC student they started
-    from (the teacher's labels on the students' states were 41-58% saturated at the bounds, against 6% on its
-    own, and uncorrelated with the students' actions: the learned model is off its data there), so
-    the defaults spend little teacher time on them, and ``keep="best"`` returns the BC student where they
-    do not help.
-
-    Attributes:
-        iterations: DAgger iterations after the first (behaviour-cloning) fit; 0 is plain BC.
-        bc_episodes: teacher-driven episodes labelled for the first fit (iteration 0) where ``distill``
-            gets no ``initial`` data.
-        episodes_per_iteration: episodes collected (and labelled by the teacher) per DAgger iteration.
-        epochs: passes over the aggregated data per fit. The student is warm-started from the previous
-            iteration's, so later fits refine; the updates per fit grow with the data (a fixed count would
-            leave the later, larger datasets underfitted). 200: the best of 4 BC students scored 764 at 100
-            epochs and 861 at 200 on the same states (the training MSE plateaus near 0.025-0.04, the CEM's own
-            jitter); ~25 s per fit of 2000 states on one core.
-        batch_size: states per gradient step.
-        learning_rate: Adam's step size, kept across iterations (as is Adam's state).
-        hidden_sizes: the student MLP's hidden layer widths (ReLU, SB3's TD3 actor); 256 x 256 predicts in
-            well under a millisecond.
-        beta0: probability that the teacher's action is executed at a step of DAgger iteration 1, mixed per
-            step (the classic beta * teacher + (1 - beta) * student); iteration 0 is the teacher alone
-            (beta = 1). Half teacher at first keeps the first student's episodes near the swing-up the
-            teacher does, where labels matter most, while half the decisions already expose the student's
-            own drift.
-        beta_decay: beta of iteration i >= 1 is ``beta0 * beta_decay ** (i - 1)`` (0.5: 0.5, 0.25, 0.125,
-            ...), so the last iterations label nearly pure student trajectories (the states the distilled
-            policy will meet).
-        collect_steps: at most this many steps per DAgger episode (None: the env's whole episode; the BC
-            episodes always run whole). On cartpole the students' errors are in the swing-up (they swung up 2-3 s
-            later than the teacher, then balanced), so 4 s episodes spend the teacher's time where the
-            corrections are. Their ``collected_scores`` cover those steps only.
-        eval_episodes: student-only episodes after each fit, for the student's score per iteration (no
-            teacher in them, so they cost only simulation, ~3 s each on cartpole). 5: one student's scores
-            differed by up to 540 points between reset seeds in the first run, and ``keep="best"`` ranks by them.
-        eval_seed: reset seed of the first evaluation episode (then ``eval_seed + 1``, ...), the same at
-            every iteration so the scores compare.
-        candidates: students fitted per iteration, the one with the best score kept (training goes on from it):
-            candidate 0 continues from the previous iteration's, the others start from fresh weights. Fitting
-            and scoring cost no teacher time. 4: cartpole's BC students on the same 2000 teacher states scored
-            182 to 861 (means of 5 episodes) from student seed and epochs alone, each either teacher-level on
-            nearly every episode or failing on nearly every one; the best of 4 was 764 at 100 epochs, 861 at 200.
-            The ranking fits the evaluation seeds too: a run's kept student scored 825 on them and 506 on three
-            other reset seeds (cartpole's swing-up outcome turns on tiny initial differences); more
-            ``eval_episodes`` make it less so, at ~3 s each.
-        keep: which iteration's student ``distill`` returns and saves as ``student.zip``: ``"best"``, the highest
-            ``student_score`` (the later of equals), as DAgger's guarantee is for the best policy of the
-            sequence, not the last (cartpole's students swing between iterations by hundreds of points);
-            ``"last"``, the last. Training always continues from the last. Without ``eval_episodes``: the last.
-        timing_observations: observations (the last collected episode's first ones) on which the student's
-            and the teacher's ``predict`` are timed at the end; 0 skips the timing.
-        teacher_noise: standard deviation of Gaussian noise added to the teacher's action wherever it is the one
-            executed (every step of the BC episodes after ``clean_bc_episodes``, the ``beta`` share of DAgger's),
-            in units of half the action range (the student's [-1, 1] scale), clipped to the bounds; the label stays
-            the teacher's clean action (DART, Laskey et al. 2017). 0 (the default) executes the teacher's actions
-            as they are. With noise the collected episodes' scores (``teacher_scores`` in the summary) are the
-            noisy teacher's, not the teacher's.
-        clean_bc_episodes: the first this-many BC episodes execute the teacher's actions without
-            ``teacher_noise`` (the rest of ``bc_episodes`` carry it), so the first fit sees both the states the
-            teacher itself visits and the perturbed states it recovers from. Measured on cartpole-swingup (the
-            same teacher's labels, 4 student candidates, 10 held-out episodes): 2 clean episodes alone and 4 noisy
-            ones alone each left students that failed 3 of 10 episodes (means 655 and 665), the 2 clean and the
-            4 noisy together 827 and 828 (two student seeds, no episode below 822); but a run of 2 clean and 4
-            other noisy episodes failed (363), and one of 10 episodes, 4 clean (``bc_episodes=10,
-            clean_bc_episodes=4, teacher_noise=0.3, iterations=0``), scored 1.02x its teacher: the setting to
-            start from on a new task. 0 (the default): all noisy.
-        seed: seeds the student's initial weights, its minibatches, the beta coin flips, the teacher noise, the
-            collection episodes' reset seeds (``seed + 1000 * iteration + episode``) and an ``MPCPolicy``
-            teacher's sampling per episode.
-    """
-
-    iterations: int = 2
-    bc_episodes: int = 2
-    episodes_per_iteration: int = 1
-    epochs: int = 200
-    batch_size: int = 256
-    learning_rate: float = 1e-3
-    hidden_sizes: tuple[int, ...] = (256, 256)
-    beta0: float = 0.5
-    beta_decay: float = 0.5
-    collect_steps: int | None = 400
-    eval_episodes: int = 5
-    eval_seed: int = 10_000
-    timing_observations: int = 100
-    candidates: int = 4
-    keep: Literal["best", "last"] = "best"
-    teacher_noise: float = 0.0
-    clean_bc_episodes: int = 0
-    seed: int = 0
-
-    def _validate(self) -> None:
-        name = type(self).__name__
-        if self.teacher_noise < 0:
-            raise ValueError(f"{name}.teacher_noise must be >= 0 (a standard deviation), got {self.teacher_noise}")
-        for counted in ("iterations", "eval_episodes", "timing_observations", "bc_episodes", "clean_bc_episodes"):
-            if getattr(self, counted) < 0:
-                raise ValueError(f"{name}.{counted} must be >= 0, got {getattr(self, counted)}")
-        if self.clean_bc_episodes > 0 and self.teacher_noise == 0:
-            raise ValueError(
-                f"{name}.clean_bc_episodes = {self.clean_bc_episodes} needs teacher_noise > 0 (without noise every "
-                "episode is clean): set teacher_noise, or leave clean_bc_episodes at 0"
-            )
-        if self.clean_bc_episodes > self.bc_episodes:
-            raise ValueError(
-                f"{name}.clean_bc_episodes = {self.clean_bc_episodes} is more than bc_episodes = {self.bc_episodes}: "
-                "it counts the first BC episodes that run without the teacher noise"
-            )
-        if self.collect_steps is not None and self.collect_steps < 1:
-            raise ValueError(f"{name}.collect_steps must be >= 1 or None (whole episodes), got {self.collect_steps}")
-        if self.candidates > 1 and self.eval_episodes == 0:
-            raise ValueError(
-                f"{name}.candidates = {self.candidates} needs eval_episodes >= 1 (candidates are ranked by their "
-                "score); set candidates = 1 or give evaluation episodes"
-            )
-        for positive in ("episodes_per_iteration", "epochs", "batch_size", "candidates"):
-            if getattr(self, positive) < 1:
-                raise ValueError(f"{name}.{positive} must be >= 1, got {getattr(self, positive)}")
-        if not self.learning_rate > 0:
-            raise ValueError(f"{name}.learning_rate must be > 0, got {self.learning_rate}")
-        if any(width < 1 for width in self.hidden_sizes):
-            raise ValueError(f"{name}.hidden_sizes must be positive layer widths, got {self.hidden_sizes}")
-        for probability in ("beta0", "beta_decay"):
-            if not 0 <= getattr(self, probability) <= 1:
-                raise ValueError(f"{name}.{probability} must be in [0, 1], got {getattr(self, probability)}")
-        if self.seed < 0 or self.eval_seed < 0:
-            raise ValueError(f"{name}.seed and {name}.eval_seed must be >= 0 (reset seeds), got {self.seed}")
-
-    def to_dict(self) -> dict[str, Any]:
-        """The fields as a dict; ``teacher_noise`` and ``clean_bc_episodes`` only where they are not 0 (they came
-        later), so the folders of runs made before them still resume."""
-        fields = super().to_dict()
-        for later in ("teacher_noise", "clean_bc_episodes"):
-            if fields[later] == 0:
-                del fields[later]
-        return fields
-
-    def beta(self, iteration: int) -> float:
-        """Probability that the teacher's action is executed at a step of ``iteration`` (0: BC, the teacher)."""
-        return 1.0 if iteration == 0 else self.beta0 * self.beta_decay ** (iteration - 1)
-
-    def episode_seed(self, iteration: int, episode: int) -> int:
-        """The reset seed of collection episode ``episode`` of ``iteration``."""
-        return self.seed + 1000 * iteration + episode
-
-
-@dataclass
-class PredictTimings:
-    """Median wall time of one ``predict`` call (one observation per call, as an env loop makes them).
-
-    Attributes:
-        student_s: the student's median, seconds per call.
-        teacher_s: the teacher's median, seconds per call.
-        calls: timed calls of each (after one untimed warm-up call).
-    """
-
-    student_s: float
-    teacher_s: float
-    calls: int
-
-    @property
-    def speedup(self) -> float:
-        """How many times faster the student's ``predict`` is than the teacher's."""
-        return self.teacher_s / self.student_s if self.student_s > 0 else math.inf
-
-    def to_dict(self) -> dict[str, float]:
-        return {
-            "student_s": self.student_s,
-            "teacher_s": self.teacher_s,
-            "speedup": self.speedup,
-            "calls": self.calls,
-        }
 
 
 @dataclass
@@ -272,131 +85,6 @@ class DistillResult:
     summary: dict[str, Any] = field(default_factory=dict)
     path: Path | None = None
     iteration: int = -1
-
-
-# -- the student ------------------------------------------------------------------------------------------
-
-
-def build_student(env: gym.Env, hidden_sizes: Sequence[int], seed: int) -> TD3:
-    """A CPU ``TD3("MlpPolicy", env)`` whose actor has ``hidden_sizes``, with weights drawn from ``seed``.
-
-    TD3's actor is deterministic and ends in tanh; SB3 maps its [-1, 1] output to the env's bounds
-    (``unscale_action``: ``low + (a + 1) / 2 * (high - low)``), so cloning fits it to the teacher's actions
-    scaled the other way. Torch's global generator is left as it was.
-    """
-    from stable_baselines3 import TD3
-
-    # TD3(seed=...) would reseed Python's, NumPy's and torch's global generators; seed only the init here.
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(seed)
-        return TD3("MlpPolicy", env, policy_kwargs={"net_arch": list(hidden_sizes)}, device="cpu", verbose=0)
-
-
-class _Student:
-    """The actor being trained: SB3's actor MLP on standardised observations, its optimizer and statistics.
-
-    The MLP is trained on ``(obs - mean) / std`` (cartpole's velocities are ~10x its cosines); the
-    standardisation is folded into the first layer of the SB3 actor on export, so the saved policy is a
-    plain ``MlpPolicy`` that needs no wrapper to load. The statistics are fitted once, on the first
-    fit's data (the teacher's states), and kept, so a warm-started network keeps the inputs it learned.
-    """
-
-    def __init__(self, model: TD3, learning_rate: float):
-        self.model = model
-        self.net: nn.Sequential = copy.deepcopy(model.actor.mu)
-        obs_dim = int(model.observation_space.shape[0])  # type: ignore[index]
-        self.standardizer = Standardizer(obs_dim)
-        self.fitted = False
-        self.learning_rate = learning_rate
-        self.optimizer = torch.optim.Adam(self.net.parameters(), lr=learning_rate)
-        space = model.action_space
-        self.low = torch.as_tensor(space.low, dtype=torch.float32)  # type: ignore[attr-defined]
-        self.high = torch.as_tensor(space.high, dtype=torch.float32)  # type: ignore[attr-defined]
-
-    def reinit(self, seed: int) -> None:
-        """Fresh weights drawn from ``seed`` (PyTorch's default init, as SB3 builds) and a fresh optimizer; the
-        standardisation is kept. Torch's global generator is left as it was."""
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(seed)
-            for layer in self.net.modules():
-                if isinstance(layer, nn.Linear):
-                    layer.reset_parameters()
-        self.optimizer = torch.optim.Adam(self.net.parameters(), lr=self.learning_rate)
-
-    def scale(self, actions: np.ndarray) -> torch.Tensor:
-        """Env-unit actions as the actor's [-1, 1] outputs (SB3's ``scale_action``)."""
-        a = torch.as_tensor(actions, dtype=torch.float32)
-        return 2.0 * (a - self.low) / (self.high - self.low) - 1.0
-
-    def fit(
-        self,
-        obs: np.ndarray,
-        actions: np.ndarray,
-        config: DistillConfig,
-        iteration: int,
-        writer: Any,
-        step: int,
-        candidate: int = 0,
-    ) -> tuple[float, int]:
-        """``config.epochs`` passes of MSE to the scaled ``actions``; returns the last epoch's mean loss and the
-        updates made. Minibatches come from a generator seeded by (seed, iteration, candidate), so a redone
-        iteration repeats its fit exactly."""
-        x = torch.as_tensor(obs, dtype=torch.float32)
-        y = self.scale(actions)
-        if not self.fitted:
-            self.standardizer.fit(x)
-            self.fitted = True
-        x = self.standardizer.normalize(x)
-        generator = torch.Generator().manual_seed(derive_seed(config.seed, iteration, candidate, 0))
-        self.net.train()
-        updates, epoch_loss = 0, float("nan")
-        for _ in range(config.epochs):
-            order = torch.randperm(len(x), generator=generator)
-            total = 0.0
-            for batch in order.split(config.batch_size):
-                loss = torch.mean((self.net(x[batch]) - y[batch]) ** 2)
-                self.optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                self.optimizer.step()
-                total += float(loss.detach()) * len(batch)
-                updates += 1
-            epoch_loss = total / len(x)
-            if writer is not None:
-                writer.add_scalar("distill/bc_loss", epoch_loss, step + updates)
-        if not math.isfinite(epoch_loss):
-            raise RuntimeError(
-                f"the behaviour-cloning loss became {epoch_loss} in iteration {iteration}; lower "
-                f"DistillConfig.learning_rate (now {config.learning_rate})"
-            )
-        self.export()
-        return epoch_loss, updates
-
-    def export(self) -> None:
-        """Write the trained network into the SB3 actor (and its target), the standardisation folded in:
-        ``W ((x - m) / s) + b = (W / s) x + (b - (W / s) m)``."""
-        state = {k: v.detach().clone() for k, v in self.net.state_dict().items()}
-        first = next(k for k in state if k.endswith("weight"))
-        bias = first[: -len("weight")] + "bias"
-        weight = state[first] / self.standardizer.std
-        state[bias] = state[bias] - weight @ self.standardizer.mean
-        state[first] = weight
-        self.model.actor.mu.load_state_dict(state)
-        self.model.actor_target.load_state_dict(self.model.actor.state_dict())
-
-    def state(self) -> dict[str, Any]:
-        return {
-            "net": self.net.state_dict(),
-            "optimizer": self.optimizer.state_dict(),
-            "standardizer": self.standardizer.state_dict(),
-            "fitted": self.fitted,
-        }
-
-    def load_state(self, state: dict[str, Any]) -> None:
-        self.net.load_state_dict(state["net"])
-        self.optimizer.load_state_dict(state["optimizer"])
-        self.standardizer.load_state_dict(state["standardizer"])
-        self.fitted = bool(state["fitted"])
-        self.export()
 
 
 # -- collection -------------------------------------------------------------------------------------------
@@ -540,38 +228,6 @@ def _evaluate(student: TD3, env: gym.Env, config: DistillConfig) -> list[float]:
     ]
 
 
-# -- timing -----------------------------------------------------------------------------------------------
-
-
-def time_predict(student: Predictor, teacher: Predictor, observations: np.ndarray) -> PredictTimings:
-    """Median wall time of ``predict`` for ``student`` and ``teacher`` on the same observations, one per call.
-
-    Args:
-        student, teacher: anything with SB3's ``predict``.
-        observations: ``[N, obs_dim]``, in the order of an episode: the teacher is called along them with
-            ``episode_start`` at the first, so a planner warm-starts as it does in an env loop. The first call
-            of each is a warm-up and not timed, so ``N >= 2``.
-    """
-    obs = np.asarray(observations, dtype=np.float32)
-    if obs.ndim != 2 or len(obs) < 2:
-        raise ValueError(f"time_predict needs observations [N >= 2, obs_dim], got shape {obs.shape}")
-
-    def median_call(policy: Predictor, with_starts: bool) -> float:
-        times = []
-        for i, o in enumerate(obs):
-            started = time.perf_counter()
-            if with_starts:
-                policy.predict(o, episode_start=np.array([i == 0]), deterministic=True)
-            else:
-                policy.predict(o, deterministic=True)
-            elapsed = time.perf_counter() - started
-            if i > 0:
-                times.append(elapsed)
-        return float(np.median(times))
-
-    return PredictTimings(median_call(student, False), median_call(teacher, True), len(obs) - 1)
-
-
 # -- the run ----------------------------------------------------------------------------------------------
 
 
@@ -702,7 +358,7 @@ def distill(
         "initial": None if initial_data is None else {"states": len(initial_data[0]), "sha256": _digest(*initial_data)},
     }
     model = build_student(env, config.hidden_sizes, config.seed)
-    student = _Student(model, config.learning_rate)
+    student = Student(model, config.learning_rate)
     datasets: list[dict[str, np.ndarray]] = []
     history: list[dict[str, Any]] = []
     summary: dict[str, Any] = {}
@@ -806,7 +462,7 @@ def _iteration(
     teacher: Predictor,
     env: gym.Env,
     config: DistillConfig,
-    student: _Student,
+    student: Student,
     initial: tuple[np.ndarray, np.ndarray] | None,
     datasets: list[dict[str, np.ndarray]],
     history: list[dict[str, Any]],
@@ -877,7 +533,7 @@ def _iteration_dir(folder: RunFolder, iteration: int) -> Path:
 
 
 def _commit(
-    folder: RunFolder, iteration: int, data: dict[str, np.ndarray], student: _Student, history: list[dict[str, Any]]
+    folder: RunFolder, iteration: int, data: dict[str, np.ndarray], student: Student, history: list[dict[str, Any]]
 ) -> None:
     """Write one finished iteration; ``progress.json`` last, so a kill before it redoes the iteration."""
     where = _iteration_dir(folder, iteration)
@@ -888,7 +544,7 @@ def _commit(
 
 
 def _resume(
-    folder: RunFolder, done: list[dict[str, Any]], student: _Student, datasets: list[dict[str, np.ndarray]]
+    folder: RunFolder, done: list[dict[str, Any]], student: Student, datasets: list[dict[str, np.ndarray]]
 ) -> list[dict[str, Any]]:
     """Load the finished iterations' data and the student after the last of them; returns their records."""
     for row in done:
