@@ -125,7 +125,7 @@ def _model_label(model: str) -> str:
     return (path.parent.name if path.name == "model.pt" else path.stem) or "model"
 
 
-# PlannerConfig fields that a command's flag of the same name overrides.
+# PlannerConfig fields that a command's flag of the same name overrides (``_PLANNER_ARGUMENTS`` defines the flags).
 _PLANNER_FLAGS = ("n_particles", "n_iterations", "horizon_s", "noise_std", "precision", "uncertainty_penalty")
 
 
@@ -154,6 +154,32 @@ def _reward_option(text: str) -> tuple[str, float]:
 
 
 REWARD_OPTION_HELP = "NAME=NUMBER: an option of the task's reward the planner maximises (repeatable)"
+
+# The planner's flags, defined once for every command that plans; ``_planner_overrides`` reads them back.
+_PLANNER_ARGUMENTS: dict[str, dict[str, Any]] = {
+    "--n-particles": {"type": int, "help": "override the preset's particles (candidates per replan)"},
+    "--n-iterations": {"type": int, "help": "override the preset's CEM iterations (per replan)"},
+    "--horizon-s": {"type": float, "help": "planning horizon in s (default: Table 1's)"},
+    "--noise-std": {"type": float, "help": "override the preset's exploration noise (x action half-range)"},
+    "--elite-mean": {"action": "store_true", "help": ELITE_MEAN_HELP},
+    "--precision": {"choices": ["fp32", "bf16"], "help": "learned model's dtype in rollouts (default fp32)"},
+    "--uncertainty-penalty": {
+        "type": float,
+        "help": "lambda: members' mean return - lambda x their spread (> 0 pessimistic, < 0 optimistic)",
+    },
+    "--reward-option": {
+        "type": _reward_option,
+        "action": "append",
+        "metavar": "NAME=NUMBER",
+        "help": REWARD_OPTION_HELP,
+    },
+}
+
+
+def _add_planner_flags(parser: argparse.ArgumentParser, *flags: str) -> None:
+    """Add the named planner flags (keys of ``_PLANNER_ARGUMENTS``) to a command's parser."""
+    for flag in flags:
+        parser.add_argument(flag, **_PLANNER_ARGUMENTS[flag])
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
@@ -553,15 +579,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="run folder (default runs/evaluate/<task>-<model>-seed<seed>); reruns resume")
     p.add_argument("--control-dt", type=float, help="env control step in s (default: Table 1 replan interval)")
     p.add_argument("--time-limit-s", type=float, help="episode length in s (default: dm_control's)")
-    p.add_argument("--n-particles", type=int, help="override the preset's particles")
-    p.add_argument("--n-iterations", type=int, help="override the preset's CEM iterations")
-    p.add_argument("--elite-mean", action="store_true", help=ELITE_MEAN_HELP)
-    p.add_argument("--unit-pairs", action="store_true", help=UNIT_PAIRS_HELP + "; also for a model trained without")
-    p.add_argument("--precision", choices=["fp32", "bf16"], help="learned model's dtype in rollouts (default fp32)")
-    p.add_argument("--uncertainty-penalty", type=float, help="lambda: members' mean return - lambda x their spread")
-    p.add_argument(
-        "--reward-option", type=_reward_option, action="append", metavar="NAME=NUMBER", help=REWARD_OPTION_HELP
+    _add_planner_flags(
+        p, "--n-particles", "--n-iterations", "--elite-mean", "--precision", "--uncertainty-penalty", "--reward-option"
     )
+    p.add_argument("--unit-pairs", action="store_true", help=UNIT_PAIRS_HELP + "; also for a model trained without")
     p.add_argument("--threads", type=int, help=THREADS_HELP)
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_evaluate)
@@ -637,11 +658,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--snapshots", type=int, nargs="+", help="only these snapshots' episodes")
     p.add_argument("--states", type=int, default=50, help="dataset states checked")
     p.add_argument("--seed", type=int, default=0, help="seeds the states drawn and the candidates")
-    p.add_argument("--n-particles", type=int, help="override the preset's particles (candidates per state)")
-    p.add_argument("--noise-std", type=float, help="override the preset's exploration noise (x action half-range)")
+    _add_planner_flags(p, "--n-particles", "--noise-std", "--precision", "--uncertainty-penalty")
     p.add_argument("--unit-pairs", action="store_true", help=UNIT_PAIRS_HELP + "; also for a model trained without")
-    p.add_argument("--precision", choices=["fp32", "bf16"], help="learned model's dtype in rollouts (default fp32)")
-    p.add_argument("--uncertainty-penalty", type=float, help="lambda: members' mean return - lambda x their spread")
     p.add_argument("--device", default="cpu", help="torch device of the model: cpu, cuda, cuda:N or auto")
     p.add_argument("--out", help="write the summary and per-state results to this JSON file")
     p.add_argument("--threads", type=int, help=THREADS_HELP)
@@ -723,18 +741,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--lr-warmup", type=int, help=LR_WARMUP_HELP)
     p.add_argument("--weight-averaging", type=float, help=WEIGHT_AVERAGING_HELP)
-    p.add_argument("--uncertainty-penalty", type=float, help="planner lambda: > 0 pessimistic, < 0 optimistic")
-    p.add_argument(
-        "--reward-option", type=_reward_option, action="append", metavar="NAME=NUMBER", help=REWARD_OPTION_HELP
+    _add_planner_flags(
+        p, "--uncertainty-penalty", "--reward-option", "--n-particles", "--n-iterations", "--elite-mean", "--horizon-s"
     )
     p.add_argument("--optimism", type=float, default=0.0, help="lambda magnitude of the optimistic first rounds")
     p.add_argument("--optimism-rounds", type=int, default=0, help="MPC rounds planned with -|--optimism|")
-    p.add_argument("--n-particles", type=int, help="override the preset's particles")
-    p.add_argument("--n-iterations", type=int, help="override the preset's CEM iterations")
-    p.add_argument("--elite-mean", action="store_true", help=ELITE_MEAN_HELP)
     p.add_argument("--clip-limits", action="store_true", help=CLIP_LIMITS_HELP)
     p.add_argument("--unit-pairs", action="store_true", help=UNIT_PAIRS_HELP)
-    p.add_argument("--horizon-s", type=float, help="planning horizon in s (default: Table 1's)")
     p.add_argument(
         "--terminal-value",
         action="store_true",
