@@ -173,10 +173,7 @@ def build_task_spec(domain: str, task: str, env: control.Environment, time_limit
     low.setflags(write=False)
     high.setflags(write=False)
     factory = reward_factory(domain, task)
-    reward = None
-    if factory is not None:
-        ctx = RewardContext(domain, task, layout, int(low.shape[0]), env.physics, env.task)
-        reward = factory(ctx)
+    reward = None if factory is None else factory(_reward_context(domain, task, env, layout))
     return TaskSpec(
         domain=domain,
         task=task,
@@ -191,6 +188,10 @@ def build_task_spec(domain: str, task: str, env: control.Environment, time_limit
         position_limits=position_limits(env, layout),
         unit_pairs=cosine_sine_pairs(env, layout),
     )
+
+
+def _reward_context(domain: str, task: str, env: control.Environment, layout: ObservationLayout) -> RewardContext:
+    return RewardContext(domain, task, layout, int(env.action_spec().shape[0]), env.physics, env.task)
 
 
 @functools.cache
@@ -235,9 +236,8 @@ def _reward_with_options(domain: str, task: str, options: tuple[tuple[str, float
         raise ValueError(f"{domain}-{task}'s reward takes no option(s) {unknown}; the options it takes: {takes}")
     env, _ = load_dm_env(domain, task)
     try:
-        layout = ObservationLayout.from_spec(env.observation_spec())
-        action_dim = int(np.prod(env.action_spec().shape))
-        reward = factory(RewardContext(domain, task, layout, action_dim, env.physics, env.task), **dict(options))
+        ctx = _reward_context(domain, task, env, ObservationLayout.from_spec(env.observation_spec()))
+        reward = factory(ctx, **dict(options))
     finally:
         env.close()
     reward.options = dict(options)
