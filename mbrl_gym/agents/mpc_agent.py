@@ -54,7 +54,7 @@ from mbrl_gym.common.timesteps import multiple_of
 from mbrl_gym.common.versions import library_versions, machine_record
 from mbrl_gym.data.episode import Episode, EpisodeRecorder
 from mbrl_gym.data.wrappers import derive_seed
-from mbrl_gym.envs.task_spec import TaskSpec, get_task_spec, task_reward
+from mbrl_gym.envs.task_spec import TaskSpec, get_task_spec
 from mbrl_gym.models.checkpoint import load_model, model_bytes
 from mbrl_gym.models.config import ModelConfig
 from mbrl_gym.models.data import MixedWindowSampler, Trajectories, WindowSampler
@@ -127,7 +127,7 @@ class MPCAgent:
         assert self.config.planner is not None
         # What the planner maximises (and the terminal value learns to sum): the task's reward with the
         # planner's options; the episodes' recorded rewards stay the environment's.
-        self.planning_reward = task_reward(self.spec.name, self.config.planner.reward_options)
+        self.planning_reward = self.spec.reward_with(self.config.planner.reward_options)
         if self.config.own_data_fraction is not None and init_dataset is None:
             raise ValueError(
                 "AgentConfig.own_data_fraction shares each batch between an initial dataset and the agent's own "

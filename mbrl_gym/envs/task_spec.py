@@ -136,6 +136,10 @@ class TaskSpec:
     def has_batched_reward(self) -> bool:
         return self.reward is not None
 
+    def reward_with(self, options: Mapping[str, float] | None) -> TaskReward | None:
+        """The batched reward built with keyword ``options`` (``task_reward``); without options, this spec's own."""
+        return task_reward(self.name, options) if options else self.reward
+
     def require_position_limits(self, setting: str) -> tuple[tuple[int, float, float], ...]:
         """``position_limits``, or a ``ValueError`` naming ``setting`` (what asked to clip) where there are none."""
         if not self.position_limits:

@@ -11,7 +11,7 @@ import torch
 from mbrl_gym.common.threads import check_threads, default_threads
 from mbrl_gym.envs.dmc_env import FULL_PHYSICS, DMCEnv
 from mbrl_gym.envs.observers import BatchedFields, observer_for
-from mbrl_gym.envs.task_spec import check_control_dt, task_reward
+from mbrl_gym.envs.task_spec import check_control_dt
 from mbrl_gym.planning.dynamics import Dynamics, Rollout
 
 # Before a rollout, positions, velocities and their sensors are brought up to date at the start
@@ -74,7 +74,9 @@ class SimulatorDynamics(Dynamics):
         self.env = base
         self.spec = spec
         self.observer = observer
-        self.reward = task_reward(spec.name, reward_options) if reward_options else spec.reward
+        reward = spec.reward_with(reward_options)
+        assert reward is not None  # the spec's reward was checked above
+        self.reward = reward
         self.obs_dim = spec.obs_dim
         self.action_dim = spec.action_dim
         self.action_low, self.action_high = spec.action_low, spec.action_high

@@ -156,12 +156,18 @@ def test_every_batched_reward_names_its_fidelity_and_dense_names_no_kind():
     )
 
 
+def finger_spin_observations(hinge_velocity: list[float]) -> np.ndarray:
+    """finger-spin observations, zero but the spinner's hinge velocity (rad/s)."""
+    spec = get_task_spec("finger-spin")
+    obs = np.zeros((len(hinge_velocity), spec.obs_dim))
+    obs[:, spec.layout["velocity"].start + 2] = hinge_velocity
+    return obs
+
+
 def test_finger_spin_surrogate_reward_is_one_at_goal_and_falls_with_distance():
     spec = get_task_spec("finger-spin")
-    velocity = spec.layout["velocity"]
     hinge = np.array([-30.0, -15.0, -10.0, -5.0, 0.0, 5.0])
-    obs = np.zeros((len(hinge), spec.obs_dim))
-    obs[:, velocity.start + 2] = hinge
+    obs = finger_spin_observations(hinge)
     r = spec.reward(obs, np.zeros((len(hinge), 2)))
     # dm_control's sparse reward is 1 exactly where hinge velocity <= -15 rad/s.
     np.testing.assert_allclose(r, [1.0, 1.0, 10 / 15, 5 / 15, 0.0, 0.0], atol=1e-12)
@@ -216,10 +222,7 @@ def test_ball_in_cup_surrogate_reward_is_one_in_cup_and_falls_with_distance():
 
 def test_finger_spin_spin_velocity_option_moves_where_the_reward_reaches_one():
     spec = get_task_spec("finger-spin")
-    velocity = spec.layout["velocity"]
-    hinge = np.array([-30.0, -20.0, -15.0, -10.0, 0.0, 5.0])
-    obs = np.zeros((len(hinge), spec.obs_dim))
-    obs[:, velocity.start + 2] = hinge
+    obs = finger_spin_observations([-30.0, -20.0, -15.0, -10.0, 0.0, 5.0])
     margin = task_reward("finger-spin", {"spin_velocity": 20.0})
     # 1 only at 20 rad/s and faster, where dm_control's sparse reward (1 at 15 and faster) is 1 as well.
     np.testing.assert_allclose(margin(obs, np.zeros((6, 2))), [1.0, 1.0, 0.75, 0.5, 0.0, 0.0], atol=1e-12)
