@@ -197,6 +197,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         n_threads=args.threads,
         device=args.device,
         project_unit_pairs=args.unit_pairs,
+        workers=args.workers,
     )
     if config.model != TRUE_MODEL:
         _check_device(config.device)
@@ -583,6 +584,13 @@ def build_parser() -> argparse.ArgumentParser:
         p, "--n-particles", "--n-iterations", "--elite-mean", "--precision", "--uncertainty-penalty", "--reward-option"
     )
     p.add_argument("--unit-pairs", action="store_true", help=UNIT_PAIRS_HELP + "; also for a model trained without")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="processes playing episodes at once (same results as 1); --threads is then each one's, default the "
+        "cores / --workers",
+    )
     p.add_argument("--threads", type=int, help=THREADS_HELP)
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_evaluate)

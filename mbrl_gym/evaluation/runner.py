@@ -19,7 +19,7 @@ from mbrl_gym.common.device import resolve_device
 from mbrl_gym.common.io import atomic_write_bytes, atomic_write_text
 from mbrl_gym.common.plotting import pyplot, save_figure
 from mbrl_gym.common.run_folder import RunFolder, comparable
-from mbrl_gym.common.threads import check_threads, default_threads
+from mbrl_gym.common.threads import available_cores, check_threads, configure_threads, default_threads
 from mbrl_gym.common.versions import library_versions, machine_record
 from mbrl_gym.data.episode import Episode
 from mbrl_gym.envs.dmc_env import DMCEnv
@@ -48,7 +48,11 @@ class EvaluationConfig(JsonConfig):
         time_limit_s: episode length; default dm_control's full length.
         n_threads: MuJoCo threads for true-model rollouts; None: the thread policy
             (``mbrl_gym.common.threads.default_threads``). Torch's threads are the process's
-            (``configure_threads``; the CLI's ``--threads`` sets both).
+            (``configure_threads``; the CLI's ``--threads`` sets both). With ``workers > 1``, each worker's
+            threads (torch's too); None: the cores this process may use, shared out among the workers.
+        workers: processes playing episodes at once (1: this process). Each episode depends on its seed
+            alone, so the results are those of ``workers=1``, finished sooner on a machine with the cores.
+            Recorded only where above 1, and not part of what a rerun must match.
         device: torch device of a learned model (``"cpu"``, ``"cuda"``; ``"auto"``: CUDA when present).
         project_unit_pairs: a learned model keeps its predictions of the task's (cosine, sine) pairs on the unit
             circle (``ModelConfig.unit_pairs``), also one trained without it. Recorded only where set.
@@ -63,6 +67,7 @@ class EvaluationConfig(JsonConfig):
     n_threads: int | None = None
     device: str = "cpu"
     project_unit_pairs: bool = False
+    workers: int = 1
 
     def _validate(self) -> None:
         parse_task_name(self.task)  # ValueError naming an unknown task; kept as given, as saved folders record it
@@ -75,14 +80,19 @@ class EvaluationConfig(JsonConfig):
         self._require_positive_seconds("control_dt", "time_limit_s")
         if self.n_threads is not None and self.n_threads < 1:
             raise ValueError(f"EvaluationConfig.n_threads must be >= 1, got {self.n_threads}")
+        if self.workers < 1:
+            raise ValueError(f"EvaluationConfig.workers must be a positive number of processes, got {self.workers}")
         if self.project_unit_pairs and self.model == TRUE_MODEL:
             raise ValueError("EvaluationConfig.project_unit_pairs constrains a learned model; the simulator needs none")
 
     def to_dict(self) -> dict[str, Any]:
-        """The fields as a dict; ``project_unit_pairs`` only where set (it came later), so earlier folders resume."""
+        """The fields as a dict; ``project_unit_pairs`` and ``workers`` only where set (they came later), so
+        earlier folders resume and experiment hashes stay."""
         fields = super().to_dict()
         if not fields["project_unit_pairs"]:
             del fields["project_unit_pairs"]
+        if fields["workers"] == 1:
+            del fields["workers"]
         return fields
 
 
@@ -116,15 +126,12 @@ def evaluate(
     domain, task = parse_task_name(config.task)
     name = f"{domain}-{task}"
     planner = planner_preset(name) if planner is None else planner
-    learned = config.model != TRUE_MODEL
-    model_record = _model_record(config.model) if learned else None
-    dynamics = _learned_dynamics(config, planner, name) if learned else None
-    env_kwargs = _env_kwargs(config, planner, dynamics)
-    env = gym.make(env_id(domain, task), **env_kwargs)
+    model_record = _model_record(config.model) if config.model != TRUE_MODEL else None
+    # Built here also where workers play the episodes: every error shows before the folder is touched.
+    env, policy, env_kwargs = episode_setup(config, planner)
     folder = None
     seeds = [config.seed + i for i in range(config.episodes)]
     try:
-        policy = _policy(env, config, planner, dynamics, name)
         record = {"evaluation": config.to_dict(), "planner": planner.to_dict(), "env_kwargs": env_kwargs}
         if model_record is not None:
             record["learned_model"] = model_record
@@ -133,13 +140,14 @@ def evaluate(
         todo = [s for s in seeds if s not in done]
         steps = _dmc(env).max_episode_steps or 0
         with _progress_bar(progress and bool(todo), steps * len(todo), f"{name} ({config.model})") as bar:
-            for seed in todo:
-                # Each episode's planner starts from its own environment seed, not from where the last episode
-                # left the stream, so a resumed or split evaluation repeats an uninterrupted one.
-                policy.set_random_seed(seed)
-                done[seed] = run_episode(env, policy, seed, progress=bar, keep_trajectory=folder is not None)
+            if config.workers > 1 and len(todo) > 1:
+                played = episodes_in_workers(config, planner, todo, keep_trajectory=folder is not None, progress=bar)
+            else:
+                played = _episodes_here(env, policy, todo, keep_trajectory=folder is not None, progress=bar)
+            for result in played:
+                done[result.seed] = result
                 if folder is not None:
-                    folder.add(done[seed])
+                    folder.add(result)
         results = [done[s] for s in seeds]
         summary = {"task": name, "model": config.model, **summarize(results)}
         if folder is not None:
@@ -149,6 +157,100 @@ def evaluate(
         if folder is not None:
             folder.close()
     return summary
+
+
+def _episodes_here(
+    env: gym.Env, policy: MPCPolicy, seeds: list[int], keep_trajectory: bool, progress: Any
+) -> Iterator[EpisodeResult]:
+    """Each seed's episode in this process, in turn."""
+    for seed in seeds:
+        # Each episode's planner starts from its own environment seed, not from where the last episode
+        # left the stream, so a resumed, split or parallel evaluation repeats an uninterrupted one.
+        policy.set_random_seed(seed)
+        yield run_episode(env, policy, seed, progress=progress, keep_trajectory=keep_trajectory)
+
+
+def episode_setup(config: EvaluationConfig, planner: PlannerConfig) -> tuple[gym.Env, MPCPolicy, dict[str, Any]]:
+    """The environment and the policy that play ``config``'s episodes, and the environment's ``gym.make``
+    arguments (the caller closes the env)."""
+    domain, task = parse_task_name(config.task)
+    name = f"{domain}-{task}"
+    dynamics = _learned_dynamics(config, planner, name) if config.model != TRUE_MODEL else None
+    env_kwargs = _env_kwargs(config, planner, dynamics)
+    env = gym.make(env_id(domain, task), **env_kwargs)
+    try:
+        return env, _policy(env, config, planner, dynamics, name), env_kwargs
+    except BaseException:
+        env.close()
+        raise
+
+
+def episodes_in_workers(
+    config: EvaluationConfig, planner: PlannerConfig, seeds: list[int], keep_trajectory: bool, progress: Any
+) -> Iterator[EpisodeResult]:
+    """Each seed's episode in a pool of ``config.workers`` spawned processes, in the order they finish.
+
+    Spawned, not forked: forking a process that already runs torch's and MuJoCo's threads can deadlock. Each
+    worker builds its environment and policy once and plays one seed at a time, seeded as ``_episodes_here``
+    seeds them. A failed episode raises here once the episodes already running have been handed on; the
+    pool's processes end with the generator. A script that calls this must do so under
+    ``if __name__ == "__main__":``, since each spawned worker imports it.
+    """
+    import concurrent.futures as cf
+    import multiprocessing
+
+    workers = min(config.workers, len(seeds))
+    threads = config.n_threads or max(1, available_cores() // workers)
+    pool = cf.ProcessPoolExecutor(
+        max_workers=workers,
+        mp_context=multiprocessing.get_context("spawn"),
+        initializer=_start_worker,
+        initargs=(config.replace(n_threads=threads, workers=1), planner, threads),
+    )
+    try:
+        pending = {pool.submit(_play_in_worker, seed, keep_trajectory) for seed in seeds}
+        failure: BaseException | None = None
+        while pending:
+            finished, pending = cf.wait(pending, return_when=cf.FIRST_COMPLETED)
+            for future in finished:
+                if future.cancelled():
+                    continue
+                error = future.exception()
+                if error is not None:
+                    if failure is None:
+                        failure = error
+                        for waiting in pending:  # those not started; the running ones finish and are kept
+                            waiting.cancel()
+                    continue
+                result = future.result()
+                if progress is not None:
+                    progress.update(result.steps)
+                yield result
+        if isinstance(failure, cf.process.BrokenProcessPool):
+            raise RuntimeError(
+                f"an evaluation worker process died ({failure}); a script that evaluates with workers > 1 must "
+                "call evaluate under `if __name__ == '__main__':` (the workers are spawned and import the script), "
+                "and each worker needs the memory of one evaluation"
+            ) from failure
+        if failure is not None:
+            raise failure
+    finally:
+        pool.shutdown(wait=False, cancel_futures=True)
+
+
+# The environment and policy of this worker process, built once by ``_start_worker``.
+_WORKER: dict[str, Any] = {}
+
+
+def _start_worker(config: EvaluationConfig, planner: PlannerConfig, threads: int) -> None:
+    configure_threads(threads)
+    env, policy, _ = episode_setup(config, planner)
+    _WORKER.update(env=env, policy=policy)
+
+
+def _play_in_worker(seed: int, keep_trajectory: bool) -> EpisodeResult:
+    (result,) = _episodes_here(_WORKER["env"], _WORKER["policy"], [seed], keep_trajectory, progress=None)
+    return result
 
 
 def _learned_dynamics(config: EvaluationConfig, planner: PlannerConfig, task: str) -> LearnedDynamics:
@@ -217,7 +319,7 @@ def _progress_bar(show: bool, total: int, description: str) -> Iterator[Any]:
 
 
 # Fields that change how fast an evaluation runs, not what it computes: a rerun may change them.
-_NOT_COMPARED = ("episodes", "n_threads")
+_NOT_COMPARED = ("episodes", "n_threads", "workers")
 _REMEDY = "use a new --out folder or delete this one"
 EPISODES_FILE = "episodes.jsonl"
 TRAJECTORIES_DIR = "trajectories"

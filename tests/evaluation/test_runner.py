@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from mbrl_gym.common.stats import percentiles
-from mbrl_gym.evaluation import EvaluationConfig, evaluate, summarize
+from mbrl_gym.evaluation import EvaluationConfig, episode_trajectories, evaluate, summarize
 from mbrl_gym.evaluation.episodes import EpisodeResult
 from mbrl_gym.planning import planner_preset
 
@@ -54,6 +54,26 @@ def test_a_resumed_or_split_evaluation_plays_the_episodes_of_an_uninterrupted_on
     whole = played(tmp_path / "whole")
     assert played(tmp_path / "resumed") == whole
     assert played(tmp_path / "split") == {2: whole[2]}
+
+
+def test_episodes_played_by_worker_processes_are_those_of_one_process(tmp_path):
+    config = small(episodes=3, time_limit_s=0.5)
+    evaluate(config, PLANNER, out_dir=tmp_path / "one", progress=False)
+    # One episode already finished: the workers play the other two and the folder holds all three.
+    evaluate(config.replace(episodes=1), PLANNER, out_dir=tmp_path / "two", progress=False)
+    summary = evaluate(config.replace(workers=2), PLANNER, out_dir=tmp_path / "two", progress=False)
+    assert played(tmp_path / "two") == played(tmp_path / "one")
+    assert summary["episodes"] == 3
+    assert sorted(episode_trajectories(tmp_path / "two")) == [0, 1, 2]
+    # The workers are how fast, not what: a rerun with one process resumes the folder.
+    assert "workers" not in json.loads((tmp_path / "one" / "config.json").read_text())["evaluation"]
+    assert evaluate(config, PLANNER, out_dir=tmp_path / "two", progress=False) == summary
+
+
+@pytest.mark.parametrize("workers", [0, -1])
+def test_workers_must_be_a_positive_number_of_processes(workers):
+    with pytest.raises(ValueError, match="EvaluationConfig.workers must be a positive number of processes"):
+        small(workers=workers)
 
 
 def test_corrupt_episode_log_is_a_clear_error(tmp_path):
