@@ -25,7 +25,6 @@ from __future__ import annotations
 import contextlib
 import io
 import json
-import shutil
 import tempfile
 import time
 import zipfile
@@ -37,6 +36,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from mbrl_gym.agents.agent_folder import MODEL_FILE, VALUE_FILE, AgentFolder, DatasetInfo, is_own
 from mbrl_gym.agents.config import AgentConfig
 from mbrl_gym.agents.exploration import ColoredNoisePolicy, UniformRandomPolicy
 from mbrl_gym.agents.value import (
@@ -49,9 +49,7 @@ from mbrl_gym.agents.value import (
 )
 from mbrl_gym.common.device import resolve_device
 from mbrl_gym.common.io import atomic_write_bytes
-from mbrl_gym.common.run_folder import RunFolder
 from mbrl_gym.common.timesteps import multiple_of
-from mbrl_gym.common.versions import library_versions, machine_record
 from mbrl_gym.data.episode import Episode, EpisodeRecorder
 from mbrl_gym.data.wrappers import derive_seed
 from mbrl_gym.envs.task_spec import TaskSpec, get_task_spec
@@ -63,10 +61,7 @@ from mbrl_gym.models.trainer import FitResult, Trainer, evaluate_model
 from mbrl_gym.planning.learned import LearnedDynamics
 from mbrl_gym.planning.mpc_policy import MPCPolicy
 
-STATE_FILE = "agent_state.json"
 AGENT_FILE = "agent.json"
-VALUE_FILE = "value.pt"
-MODEL_FILE = "model.pt"
 # Seed streams of one agent (derive_seed(seed, stream, index)): independent, and stable under resume.
 _ENV_STREAM, _PLANNER_STREAM, _TRAINING_STREAM, _RANDOM_STREAM, _VALUE_STREAM = 1, 2, 3, 4, 5
 
@@ -138,7 +133,7 @@ class MPCAgent:
         self.verbose, self.progress = verbose, progress
         self.tensorboard_log = tensorboard_log
         self.init_dataset = None if init_dataset is None else str(init_dataset)
-        self.folder = RunFolder(out_dir, "agent run") if out_dir is not None else None
+        self.folder = AgentFolder(out_dir) if out_dir is not None else None
         self.episodes: list[Episode] = []
         self.rounds: list[dict[str, Any]] = []  # one row per finished training
         self.model: DynamicsEnsemble | None = None
@@ -269,7 +264,7 @@ class MPCAgent:
         """
         path = Path(path)
         if path.is_dir():
-            record = RunFolder(path, "agent run").saved_config()
+            record = AgentFolder(path).saved_config()
             if record is None or "agent" not in record:
                 raise ValueError(
                     f"{path} is not an MPCAgent run folder (no agent config.json); give a saved agent's .zip"
@@ -322,7 +317,7 @@ class MPCAgent:
 
     def _acted(self, round_index: int) -> list[Episode]:
         """The episodes the agent itself ran in round ``round_index`` (not an initial dataset's, also round 0)."""
-        return [e for e in self.episodes if e.metadata.get("round") == round_index and "source" not in e.metadata]
+        return [e for e in self.episodes if e.metadata.get("round") == round_index and is_own(e)]
 
     def _run_episode(self, index: int, round_index: int, callback: Any) -> tuple[Episode | None, bool]:
         """Episode ``index`` of the agent's data, from its own seeds, and whether to go on. A callback that stops
@@ -417,7 +412,7 @@ class MPCAgent:
         trainer = Trainer(
             train, test, config.model, training, sampler=sampler, warm_start=warm, test_shares=test_shares
         )
-        out = None if self.folder is None else self.folder.path("rounds", f"round_{round_index:03d}", "model")
+        out = None if self.folder is None else self.folder.model_dir(round_index)
         meta = {
             "task": self.spec.name,
             "observation_layout": self.spec.layout.sizes(),
@@ -451,8 +446,8 @@ class MPCAgent:
         config = self.config
         assert config.training is not None
         fraction = config.own_data_fraction
-        given = [e for e in self.episodes if "source" in e.metadata]
-        own = [e for e in self.episodes if "source" not in e.metadata]
+        given = [e for e in self.episodes if not is_own(e)]
+        own = [e for e in self.episodes if is_own(e)]
         if fraction is None or not given or not own:
             return None
         k, horizon = self._action_substeps(), config.training.multi_step_horizon
@@ -486,17 +481,13 @@ class MPCAgent:
         self.value = fit.value
         if self.folder is not None:
             meta = {"task": self.spec.name, "agent_round": round_index}
-            save_value(fit.value, self._value_path(round_index), meta=meta)
+            save_value(fit.value, self.folder.value_path(round_index), meta=meta)
         return {
             "value_td_error_rms": fit.metrics["td_error_rms"],
             "value_min": fit.metrics["value_min"],
             "value_max": fit.metrics["value_max"],
             "value_s": time.perf_counter() - started,
         }
-
-    def _value_path(self, round_index: int) -> Path:
-        assert self.folder is not None
-        return self.folder.path("rounds", f"round_{round_index:03d}", VALUE_FILE)
 
     def _newest_episodes_mse(self, round_index: int) -> float | None:
         """The current model's trajectory MSE on the episodes acted in ``round_index`` (the ones it planned and
@@ -535,11 +526,7 @@ class MPCAgent:
     def _keep(self, episode: Episode) -> None:
         self.episodes.append(episode)
         if self.folder is not None:
-            atomic_write_bytes(self._episode_path(int(episode.id or 0)), episode.to_npz_bytes())
-
-    def _episode_path(self, index: int) -> Path:
-        assert self.folder is not None
-        return self.folder.path("episodes", f"episode_{index:06d}.npz")
+            self.folder.keep(episode)
 
     def _load_init_model(self, path: str, model: ModelConfig | None) -> DynamicsEnsemble:
         """The ``init_model`` checkpoint, checked against the task and a model config the caller gave."""
@@ -596,72 +583,19 @@ class MPCAgent:
         record = {"agent": self.config.to_dict(), "init_dataset": self.init_dataset, "control_dt": self.control_dt}
         if self.init_model is not None:  # only where given, so the folders of earlier runs still resume
             record["init_model"] = self.init_model
-        state = self.folder.read_json(STATE_FILE)
-        episodes = sorted(self.folder.path("episodes").glob("episode_*.npz")) if self.folder.root.exists() else []
-        self.folder.claim(record, has_results=bool(state or episodes), results="a run")
-        self.episodes = [Episode.from_npz(path) for path in episodes]
+        saved = self.folder.open(record, learns_value=self.config.value is not None)
+        self.episodes, self.rounds = saved.episodes, saved.rounds
         # Every kept episode the agent ran counts, those of an interrupted round too.
-        self.num_timesteps = sum(len(e) for e in self.episodes if "source" not in e.metadata)
-        for position, episode in enumerate(self.episodes):
-            if episode.id != position:
-                raise self.folder.corrupt(
-                    self._episode_path(position), f"episode {position} is missing or out of order"
-                )
-        if state is None:
-            return
-        self.rounds = list(state["rounds"])
-        if self.rounds:
-            last = self.folder.path("rounds", f"round_{len(self.rounds) - 1:03d}", "model", MODEL_FILE)
-            if not last.exists():
-                raise self.folder.missing(last)
-            if self.config.value is not None:
-                value = self._value_path(len(self.rounds) - 1)
-                if not value.exists():
-                    raise self.folder.missing(value)
-                self.value = load_value(value)
-            self._set_model(load_model(last, self.device)[0])
+        self.num_timesteps = sum(len(e) for e in self.episodes if is_own(e))
+        if saved.value_path is not None:
+            self.value = load_value(saved.value_path)
+        if saved.model_path is not None:
+            self._set_model(load_model(saved.model_path, self.device)[0])
 
     def _write_state(self) -> None:
         assert self.folder is not None
-        self.folder.write_json(
-            STATE_FILE,
-            {
-                "rounds": self.rounds,
-                "num_timesteps": self.num_timesteps,
-                "versions": library_versions(),
-                "machine": machine_record(),
-            },
-        )
-        self._write_minari()
-        self._plot_scores()
-
-    def _write_minari(self) -> None:
-        """The agent's data as one Minari dataset (``dataset/``), rebuilt whole and swapped in by a rename."""
-        from mbrl_gym.data.minari_io import replace_dir, write_dataset
-
-        assert self.folder is not None
-        env = self.env.envs[0]
-        if env.spec is None:
-            return  # an env not made with gym.make has no spec for Minari; the episode files hold the data
-        tmp = self.folder.path(".dataset-tmp")
-        if tmp.exists():
-            shutil.rmtree(tmp)
-        write_dataset(
-            f"mbrl_gym/{self.spec.name}-mpc-agent-v0",
-            [self.episodes],
-            env,
-            tmp,
-            {
-                "kind": "mpc_agent",
-                "task": self.spec.name,
-                "control_dt": self.control_dt,
-                "agent": self.config.to_dict(),
-            },
-            algorithm_name="mbrl_gym-MPCAgent",
-            description=f"{self.spec.name}: every episode of an mbrl_gym MPCAgent (round 0 random or a given dataset)",
-            ref_max_score=float(len(self.episodes[0])),
-        )
-        replace_dir(tmp, self.folder.path("dataset"))
+        dataset = DatasetInfo(self.spec.name, self.env.envs[0], self.control_dt, self.config.to_dict())
+        self.folder.write_state(self.rounds, self.num_timesteps, self.episodes, dataset)
 
     # -- internals ---------------------------------------------------------------------------------------
 
@@ -700,7 +634,7 @@ class MPCAgent:
 
             tensorboard = self.tensorboard_log
             if tensorboard is None and self.folder is not None:
-                tensorboard = str(self.folder.path("tensorboard"))
+                tensorboard = str(self.folder.tensorboard)
             formats = (["stdout"] if self.verbose >= 1 else []) + (["tensorboard"] if tensorboard else [])
             self._logger = configure(str(Path(tensorboard) / tb_log_name) if tensorboard else None, formats)
         callbacks: list[BaseCallback] = []
@@ -744,25 +678,6 @@ class MPCAgent:
         log.record("time/train_s", row["train_s"])
         if dump:
             log.dump(step=self.num_timesteps)
-
-    def _plot_scores(self) -> None:
-        """``scores.png`` in the run folder: each episode's dm_control score against environment steps."""
-        from mbrl_gym.common.plotting import pyplot, save_figure
-
-        assert self.folder is not None
-        acted = [e for e in self.episodes if "source" not in e.metadata and "task_score" in e.metadata]
-        if not acted:
-            return
-        plt = pyplot()
-        steps = np.cumsum([len(e) for e in acted])
-        fig, ax = plt.subplots(figsize=(6, 3.2))
-        ax.plot(steps, [e.metadata["task_score"] for e in acted], "o-")
-        ax.set_xlabel("environment steps")
-        ax.set_ylabel("episode score (dm_control reward)")
-        ax.set_ylim(0, 1000)
-        ax.set_title(f"{self.spec.name}: MPCAgent")
-        fig.tight_layout()
-        save_figure(fig, self.folder.path("scores.png"))
 
     def __repr__(self) -> str:
         return f"MPCAgent({self.spec.name}, {len(self.episodes)} episodes, {len(self.rounds)} rounds trained)"
