@@ -56,8 +56,12 @@ def test_a_resumed_or_split_evaluation_plays_the_episodes_of_an_uninterrupted_on
     assert played(tmp_path / "split") == {2: whole[2]}
 
 
-def test_episodes_played_by_worker_processes_are_those_of_one_process(tmp_path):
+@pytest.mark.parametrize("model", ["true", "learned"])
+def test_episodes_played_by_worker_processes_are_those_of_one_process(tmp_path, model):
     config = small(episodes=3, time_limit_s=0.5)
+    if model == "learned":  # each worker loads the model itself
+        _saved_cartpole_model(tmp_path / "model")
+        config = config.replace(model=str(tmp_path / "model"))
     evaluate(config, PLANNER, out_dir=tmp_path / "one", progress=False)
     # One episode already finished: the workers play the other two and the folder holds all three.
     evaluate(config.replace(episodes=1), PLANNER, out_dir=tmp_path / "two", progress=False)
