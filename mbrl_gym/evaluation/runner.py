@@ -147,7 +147,7 @@ def evaluate(
             for result in played:
                 done[result.seed] = result
                 if folder is not None:
-                    folder.add(result)
+                    folder.add(result, [done[s] for s in seeds if s in done])
         results = [done[s] for s in seeds]
         summary = {"task": name, "model": config.model, **summarize(results)}
         if folder is not None:
@@ -376,8 +376,9 @@ class _EvaluationFolder:
 
         self.writer = SummaryWriter(str(self.folder.path("tensorboard")))
 
-    def add(self, result: EpisodeResult) -> None:
-        """Append a finished episode to the log (atomically) and to TensorBoard, its trajectory beside it."""
+    def add(self, result: EpisodeResult, finished: list[EpisodeResult]) -> None:
+        """Append a finished episode to the log (atomically) and to TensorBoard, its trajectory beside it, and
+        rewrite ``episodes.csv`` with ``finished`` (the evaluation's episodes so far), to read while it runs."""
         if result.trajectory is not None:
             # Before the log line: an episode the log lists always has its trajectory.
             atomic_write_bytes(trajectory_path(self.folder.path(), result.seed), result.trajectory.to_npz_bytes())
@@ -389,6 +390,7 @@ class _EvaluationFolder:
         self.writer.add_scalar("eval/task_score", result.task_score, result.seed)
         self.writer.add_scalar("eval/replan_time_s", result.replan_time_s, result.seed)
         self.writer.add_histogram("eval/reward_discrepancy", np.asarray(result.reward_discrepancy), result.seed)
+        atomic_write_text(self.folder.path("episodes.csv"), _episodes_csv(finished))
 
     def close(self) -> None:
         self.writer.close()

@@ -37,6 +37,24 @@ def test_evaluate_writes_results_and_resumes(tmp_path):
     assert evaluate(small(episodes=3, n_threads=1), PLANNER, out_dir=out, progress=False)["episodes"] == 3
 
 
+def test_a_stopped_evaluation_leaves_the_table_of_its_finished_episodes(tmp_path, monkeypatch):
+    import mbrl_gym.evaluation.runner as runner
+
+    play = runner.run_episode
+
+    def stopped_at_seed_1(env, policy, seed, **kwargs):
+        if seed == 1:
+            raise KeyboardInterrupt
+        return play(env, policy, seed, **kwargs)
+
+    monkeypatch.setattr(runner, "run_episode", stopped_at_seed_1)
+    with pytest.raises(KeyboardInterrupt):
+        evaluate(small(), PLANNER, out_dir=tmp_path / "run", progress=False)
+    rows = (tmp_path / "run" / "episodes.csv").read_text().splitlines()
+    assert rows[0].startswith("seed,score,task_score") and [r.split(",")[0] for r in rows[1:]] == ["0"]
+    assert not (tmp_path / "run" / "summary.json").exists()
+
+
 def played(out) -> dict[int, tuple]:
     """Each finished episode's outcome by seed (its timing left out)."""
     lines = [json.loads(x) for x in (out / "episodes.jsonl").read_text().splitlines()]
