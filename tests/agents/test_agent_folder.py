@@ -32,6 +32,15 @@ def dataset_info() -> DatasetInfo:
     return DatasetInfo(TASK, gym.make(get_task_spec(TASK).env_id), 0.01, RECORD["agent"])
 
 
+def folder_keeping(root, *indices: int, learns_value: bool = False) -> AgentFolder:
+    """A folder claimed for ``RECORD`` that has kept the episodes of ``indices``."""
+    folder = AgentFolder(root)
+    folder.open(RECORD, learns_value=learns_value)
+    for index in indices:
+        folder.keep(episode(index))
+    return folder
+
+
 def test_a_new_folder_holds_nothing_and_reads_back_what_was_written(tmp_path):
     folder = AgentFolder(tmp_path / "run")
     saved = folder.open(RECORD, learns_value=False)
@@ -50,27 +59,20 @@ def test_a_new_folder_holds_nothing_and_reads_back_what_was_written(tmp_path):
 
 
 def test_a_folder_of_another_run_is_refused(tmp_path):
-    folder = AgentFolder(tmp_path / "run")
-    folder.open(RECORD, learns_value=False)
-    folder.keep(episode(0))
+    folder_keeping(tmp_path / "run", 0)
     other = {**RECORD, "agent": {"task": TASK, "seed": 1}}
     with pytest.raises(ValueError, match=r"another config \(agent.seed: 0 -> 1\)"):
         AgentFolder(tmp_path / "run").open(other, learns_value=False)
 
 
 def test_a_missing_episode_is_named(tmp_path):
-    folder = AgentFolder(tmp_path / "run")
-    folder.open(RECORD, learns_value=False)
-    folder.keep(episode(0))
-    folder.keep(episode(2))
+    folder_keeping(tmp_path / "run", 0, 2)
     with pytest.raises(ValueError, match=r"episode_000001\.npz.*episode 1 is missing or out of order"):
         AgentFolder(tmp_path / "run").open(RECORD, learns_value=False)
 
 
 def test_a_finished_round_needs_its_model_and_value(tmp_path):
-    folder = AgentFolder(tmp_path / "run")
-    folder.open(RECORD, learns_value=True)
-    folder.keep(episode(0))
+    folder = folder_keeping(tmp_path / "run", 0, learns_value=True)
     folder.write_state([{"round": 0}], 5, [episode(0)], dataset_info())
     with pytest.raises(ValueError, match=r"round_000.model.model\.pt"):
         AgentFolder(tmp_path / "run").open(RECORD, learns_value=True)
