@@ -431,9 +431,7 @@ def _cmd_learn(args: argparse.Namespace) -> int:
     agent.learn(args.timesteps, progress_bar=not args.no_progress)
     print(f"{agent.spec.name}: score of each episode (dm_control reward, max 1000) after its environment steps")
     steps = 0
-    for episode in agent.dataset_episodes():
-        if "source" in episode.metadata:
-            continue
+    for episode in agent.own_episodes():
         steps += len(episode)
         kind = "random" if episode.metadata["round"] == 0 else f"MPC, model of round {episode.metadata['round'] - 1}"
         print(f"  {steps:7d} steps  {episode.metadata.get('task_score', float('nan')):7.1f}   ({kind})")

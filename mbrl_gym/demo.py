@@ -319,11 +319,11 @@ def _loop(config: DemoConfig, planner: PlannerConfig, out: Path, target: float, 
         """Stops the agent at the end of the episode that ends the loop, so that no model is trained after it."""
         if not local_vars["dones"][0]:
             return True
-        acted = sum(1 for e in agent.episodes if "source" not in e.metadata) + 1
+        acted = len(agent.own_episodes()) + 1
         return local_vars["infos"][0]["task_score"] < target and acted < config.max_rounds
 
     while True:
-        acted = [e for e in agent.episodes if "source" not in e.metadata]
+        acted = agent.own_episodes()
         if acted:
             score = acted[-1].metadata["task_score"]
             print(
@@ -338,7 +338,7 @@ def _loop(config: DemoConfig, planner: PlannerConfig, out: Path, target: float, 
 def _round_rows(agent: MPCAgent) -> list[dict[str, Any]]:
     """Per MPC episode of the loop: its score, replan time and the model it planned with."""
     rows = []
-    for index, episode in enumerate(e for e in agent.episodes if "source" not in e.metadata):
+    for index, episode in enumerate(agent.own_episodes()):
         model_round = episode.metadata["round"] - 1
         rows.append(
             {

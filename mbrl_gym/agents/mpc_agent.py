@@ -317,7 +317,7 @@ class MPCAgent:
 
     def _acted(self, round_index: int) -> list[Episode]:
         """The episodes the agent itself ran in round ``round_index`` (not an initial dataset's, also round 0)."""
-        return [e for e in self.episodes if e.metadata.get("round") == round_index and is_own(e)]
+        return [e for e in self.own_episodes() if e.metadata.get("round") == round_index]
 
     def _run_episode(self, index: int, round_index: int, callback: Any) -> tuple[Episode | None, bool]:
         """Episode ``index`` of the agent's data, from its own seeds, and whether to go on. A callback that stops
@@ -447,7 +447,7 @@ class MPCAgent:
         assert config.training is not None
         fraction = config.own_data_fraction
         given = [e for e in self.episodes if not is_own(e)]
-        own = [e for e in self.episodes if is_own(e)]
+        own = self.own_episodes()
         if fraction is None or not given or not own:
             return None
         k, horizon = self._action_substeps(), config.training.multi_step_horizon
@@ -576,6 +576,10 @@ class MPCAgent:
         """Every episode of the agent's data, in the order it was gathered (an initial dataset's first)."""
         return list(self.episodes)
 
+    def own_episodes(self) -> list[Episode]:
+        """The episodes the agent acted in itself (random in round 0, MPC after), in order; not an initial dataset's."""
+        return [e for e in self.episodes if is_own(e)]
+
     # -- the run folder ---------------------------------------------------------------------------------
 
     def _open_folder(self) -> None:
@@ -586,7 +590,7 @@ class MPCAgent:
         saved = self.folder.open(record, learns_value=self.config.value is not None)
         self.episodes, self.rounds = saved.episodes, saved.rounds
         # Every kept episode the agent ran counts, those of an interrupted round too.
-        self.num_timesteps = sum(len(e) for e in self.episodes if is_own(e))
+        self.num_timesteps = sum(len(e) for e in self.own_episodes())
         if saved.value_path is not None:
             self.value = load_value(saved.value_path)
         if saved.model_path is not None:

@@ -196,6 +196,7 @@ def test_an_initial_dataset_replaces_the_random_episodes(trained, tmp_path):
     assert started.num_timesteps == 50
     # A round's row lists the episodes the agent ran: none in round 0, whose data were given.
     assert [r["episodes"] for r in started.rounds] == [[], [3]] and started.rounds[0]["scores"] == []
+    assert [e.id for e in started.own_episodes()] == [3]  # the dataset's three are not its own
 
 
 def test_a_run_folder_started_from_a_dataset_loads(trained, tmp_path):
