@@ -220,6 +220,56 @@ def test_ball_in_cup_surrogate_reward_is_one_in_cup_and_falls_with_distance():
     env.close()
 
 
+def _ball_at(env, relative_xz):
+    """The observation with the cup at rest at the origin and the ball centre at ``relative_xz`` in the cup's
+    frame (m), and dm_control's ``in_target`` there."""
+    physics = env.physics
+    named = physics.named.model
+    ball_in_cup_frame = named.body_pos["ball"][[0, 2]] - named.body_pos["cup"][[0, 2]]
+    with physics.reset_context():
+        physics.data.qpos[:] = 0.0
+        physics.data.qpos[2:4] = np.asarray(relative_xz) - ball_in_cup_frame
+        physics.data.qvel[:] = 0.0
+    return env.observation().astype(np.float64), physics.in_target()
+
+
+def test_ball_in_cup_rim_path_is_one_where_dm_control_says_in_target_and_takes_the_way_over_the_rim():
+    env = gym.make("mbrl_gym/ball_in_cup-catch-v0").unwrapped
+    env.reset(seed=0)
+    straight = env.spec_task.reward
+    rim = task_reward("ball_in_cup-catch", {"rim_path": 1})
+    assert rim.options == {"rim_path": 1} and "over the rim" in repr(rim)
+    act = np.zeros(2)
+    # On a grid around the cup, 1 exactly where dm_control's own test puts the ball in the cup.
+    for x in np.linspace(-0.1, 0.1, 21):
+        for z in np.linspace(-0.2, 0.1, 31):
+            obs, in_target = _ball_at(env, (x, z))
+            assert (rim(obs, act) == 1.0) == bool(in_target) == (straight(obs, act) == 1.0), (x, z)
+    # Closed form from ball_in_cup.xml: the wall capsules' tops at z = 0 (radius 0.008), the ball's radius 0.025,
+    # so a centre clears the rim at z = 0.033; the target box for the centre tops out at z = -0.025.
+    clear, box_top, gaussian = 0.033, -0.025, lambda d: 0.1 ** ((d / 0.3) ** 2)
+    under, _ = _ball_at(env, (0.0, -0.15))  # beneath the cup's bottom: up past it, over the rim, down in
+    np.testing.assert_allclose(rim(under, act), gaussian((clear + 0.15) + (clear - box_top)), atol=1e-12)
+    beside, _ = _ball_at(env, (0.1, -0.05))  # level with the target, outside the wall
+    np.testing.assert_allclose(rim(beside, act), gaussian(np.hypot(0.075, clear + 0.05) + clear - box_top), atol=1e-12)
+    assert rim(under, act) < 0.25 < 0.85 < straight(under, act)
+    # Straight above the opening both agree, and the way around meets it continuously at the column's edge.
+    above, _ = _ball_at(env, (0.0, 0.08))
+    assert rim(above, act) == straight(above, act)
+    inner, _ = _ball_at(env, (0.025, 0.08))
+    outer, _ = _ball_at(env, (0.025 + 1e-9, 0.08))
+    np.testing.assert_allclose(rim(outer, act), rim(inner, act), atol=1e-6)
+    # Batched, NumPy and torch alike, along a random rollout.
+    data = rollout("ball_in_cup-catch", steps=60, seed=4)
+    expected = rim(data["obs"].astype(np.float64), data["act"].astype(np.float64))
+    got = rim(torch.from_numpy(data["obs"].astype(np.float64)), torch.from_numpy(data["act"].astype(np.float64)))
+    np.testing.assert_allclose(got.numpy(), expected, atol=1e-12)
+    assert np.all(expected <= straight(data["obs"].astype(np.float64), data["act"].astype(np.float64)) + 1e-12)
+    with pytest.raises(ValueError, match="rim_path is 1 \\(on\\) or 0 \\(off\\)"):
+        task_reward("ball_in_cup-catch", {"rim_path": 0.5})
+    env.close()
+
+
 def test_finger_spin_spin_velocity_option_moves_where_the_reward_reaches_one():
     spec = get_task_spec("finger-spin")
     obs = finger_spin_observations([-30.0, -20.0, -15.0, -10.0, 0.0, 5.0])

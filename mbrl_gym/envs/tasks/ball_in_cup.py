@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mbrl_gym.common.array_ops import Array, clip, norm, tolerance
+from mbrl_gym.common.array_ops import Array, clip, namespace, norm, tolerance
 from mbrl_gym.envs.observers import BatchedFields, register_observer
 from mbrl_gym.envs.rewards import RewardContext, TaskReward, register_reward
 
@@ -16,13 +16,24 @@ class BallInCupReward(TaskReward):
     The target box is the ``target`` site shrunk by the ball radius, exactly dm_control's
     ``in_target`` test; its position follows from the slide joints, so it is affine in the
     observation with offsets read from the model.
+
+    Option ``rim_path`` (1: on) measures the distance along the way a ball can take into the cup: from
+    anywhere but straight above the target box, first to the nearest point that clears the rim over the
+    box's opening, then down into the box. A ball pressed under the cup's bottom or against its wall is
+    then a rim's detour from the goal (about 0.2 m), not the few centimetres of the straight line
+    through the wall: a planner on a learned model that lets the ball pass through the cup is no longer
+    drawn to park it beneath. The reward is still 1 exactly where dm_control's is.
     """
 
     kind = "surrogate"
     description = "surrogate: 1 with the ball in the cup, Gaussian in its distance to the cup (0.1 at 0.3 m)"
     margin_m = 0.3
+    option_help = {
+        "rim_path": "1: the distance to the cup runs over its rim (a ball under the cup or beside its wall is "
+        "far from the goal); 0 (default): the straight line, the paper's"
+    }
 
-    def __init__(self, ctx: RewardContext):
+    def __init__(self, ctx: RewardContext, rim_path: float | None = None):
         super().__init__(ctx.layout, ctx.action_dim)
         model = ctx.physics.named.model
         xz = [0, 2]
@@ -31,6 +42,23 @@ class BallInCupReward(TaskReward):
             np.float64
         )
         self.half_size = (model.site_size["target"][xz] - model.geom_size["ball"][0]).astype(np.float64)
+        if rim_path not in (None, 0, 1):
+            raise ValueError(f"ball_in_cup-catch's rim_path is 1 (on) or 0 (off), got {rim_path!r}")
+        self.rim_path = bool(rim_path)
+        if self.rim_path:
+            self.description = (
+                "surrogate: 1 with the ball in the cup, Gaussian in its distance to the cup over the rim (0.1 at 0.3 m)"
+            )
+        # The cup's frame: the ball centre relative to the cup body is position[2:4] - position[0:2] + this.
+        self.ball_in_cup_frame = (model.body_pos["ball"][xz] - model.body_pos["cup"][xz]).astype(np.float64)
+        target = model.site_pos["target"][xz].astype(np.float64)
+        self.column_half_width = float(self.half_size[0])
+        self.column_floor = float(target[1] - self.half_size[1])
+        self.box_top = float(target[1] + self.half_size[1])
+        # A ball centre clears the rim (the top of the vertical wall capsule) by its own radius and the capsule's.
+        wall = "cup_part_4"
+        rim_top = float(model.geom_pos[wall][2] + model.geom_size[wall][1])
+        self.clear_height = rim_top + float(model.geom_size[wall][0] + model.geom_size["ball"][0])
 
     def compute(self, next_obs: Array, action: Array) -> Array:
         position = self.obs(next_obs, "position")
@@ -40,7 +68,22 @@ class BallInCupReward(TaskReward):
             offset = ball_to_target.new_tensor(offset)
             half_size = ball_to_target.new_tensor(half_size)
         outside = clip(abs(ball_to_target + offset) - half_size, 0.0, float("inf"))
-        return tolerance(norm(outside), margin=self.margin_m)
+        distance = norm(outside)
+        if self.rim_path:
+            distance = self._over_the_rim(position, distance)
+        return tolerance(distance, margin=self.margin_m)
+
+    def _over_the_rim(self, position: Array, straight: Array) -> Array:
+        """The straight distance in or above the target box, elsewhere the way over the rim."""
+        x = position[..., 2] - position[..., 0] + float(self.ball_in_cup_frame[0])
+        z = position[..., 3] - position[..., 1] + float(self.ball_in_cup_frame[1])
+        w = self.column_half_width
+        entry_x = clip(x, -w, w)
+        entry_z = clip(z, self.clear_height, float("inf"))
+        to_entry = ((x - entry_x) ** 2 + (z - entry_z) ** 2) ** 0.5
+        around = to_entry + (entry_z - self.box_top)
+        above_box = (entry_x == x) & (z >= self.column_floor)  # x within the column: clipping left it
+        return namespace(position).where(above_box, straight, around)
 
 
 register_reward("ball_in_cup", "catch")(BallInCupReward)
