@@ -32,7 +32,7 @@ def _in_tmp(tmp_path, monkeypatch):
 def test_every_example_has_a_smoke_test():
     tested = {"mpc_true_model", "collect_dataset", "train_and_plan", "model_learning_wrapper", "dyna_learned_env"}
     tested |= {"terminal_value_cartpole", "distill_cartpole", "uncertainty_penalty_cartpole", "compare_learning_runs"}
-    tested |= {"distill_refit", "random_episode_coverage"}
+    tested |= {"distill_refit", "random_episode_coverage", "ball_in_cup_reward_map"}
     scripts = {p.stem for p in EXAMPLES.glob("*.py") if not p.stem.startswith("torchrl_")}
     assert scripts <= tested, f"examples without a smoke test: {sorted(scripts - tested)}"
 
@@ -193,3 +193,10 @@ def test_random_episode_coverage():
     assert white["low"].shape == (6,) and 0 <= white["beyond"] <= 1
     assert np.isfinite(white["low"]).all() and (white["low"] <= white["high"]).all()
     assert not np.array_equal(white["high"], colored["high"])  # the colours act differently from one reset
+
+
+def test_ball_in_cup_reward_map(tmp_path):
+    result = load_example("ball_in_cup_reward_map").main(["--out", str(tmp_path / "map.png"), "--resolution", "21"])
+    assert (tmp_path / "map.png").is_file() and result["points"] == 0
+    # Under the cup's bottom the straight line is short, the way over the rim long.
+    assert result["rim_path=1"]["under_the_cup"] < 0.5 < 0.9 < result["straight (the paper's)"]["under_the_cup"]
