@@ -49,9 +49,9 @@ class BallInCupReward(TaskReward):
             self.description = (
                 "surrogate: 1 with the ball in the cup, Gaussian in its distance to the cup over the rim (0.1 at 0.3 m)"
             )
-        # The cup's frame: the ball centre relative to the cup body is position[2:4] - position[0:2] + this.
-        self.ball_in_cup_frame = (model.body_pos["ball"][xz] - model.body_pos["cup"][xz]).astype(np.float64)
+        # In the cup's frame: the target box's centre (the ball centre there is this minus target-minus-ball).
         target = model.site_pos["target"][xz].astype(np.float64)
+        self.target_in_cup = (float(target[0]), float(target[1]))
         self.column_half_width = float(self.half_size[0])
         self.column_floor = float(target[1] - self.half_size[1])
         self.box_top = float(target[1] + self.half_size[1])
@@ -67,23 +67,23 @@ class BallInCupReward(TaskReward):
         if not isinstance(ball_to_target, np.ndarray):
             offset = ball_to_target.new_tensor(offset)
             half_size = ball_to_target.new_tensor(half_size)
-        outside = clip(abs(ball_to_target + offset) - half_size, 0.0, float("inf"))
-        distance = norm(outside)
+        target_minus_ball = ball_to_target + offset
+        distance = norm(clip(abs(target_minus_ball) - half_size, 0.0, float("inf")))
         if self.rim_path:
-            distance = self._over_the_rim(position, distance)
+            distance = self._over_the_rim(target_minus_ball, distance)
         return tolerance(distance, margin=self.margin_m)
 
-    def _over_the_rim(self, position: Array, straight: Array) -> Array:
+    def _over_the_rim(self, target_minus_ball: Array, straight: Array) -> Array:
         """The straight distance in or above the target box, elsewhere the way over the rim."""
-        x = position[..., 2] - position[..., 0] + float(self.ball_in_cup_frame[0])
-        z = position[..., 3] - position[..., 1] + float(self.ball_in_cup_frame[1])
+        x = self.target_in_cup[0] - target_minus_ball[..., 0]  # the ball centre in the cup's frame
+        z = self.target_in_cup[1] - target_minus_ball[..., 1]
         w = self.column_half_width
         entry_x = clip(x, -w, w)
         entry_z = clip(z, self.clear_height, float("inf"))
         to_entry = ((x - entry_x) ** 2 + (z - entry_z) ** 2) ** 0.5
         around = to_entry + (entry_z - self.box_top)
         above_box = (entry_x == x) & (z >= self.column_floor)  # x within the column: clipping left it
-        return namespace(position).where(above_box, straight, around)
+        return namespace(straight).where(above_box, straight, around)
 
 
 register_reward("ball_in_cup", "catch")(BallInCupReward)
