@@ -270,6 +270,29 @@ def test_ball_in_cup_rim_path_is_one_where_dm_control_says_in_target_and_takes_t
     env.close()
 
 
+def test_ball_in_cup_margin_m_widens_the_gaussian_and_keeps_the_goal():
+    env = gym.make("mbrl_gym/ball_in_cup-catch-v0").unwrapped
+    env.reset(seed=0)
+    wide = task_reward("ball_in_cup-catch", {"rim_path": 1, "margin_m": 0.6})
+    assert wide.options == {"rim_path": 1, "margin_m": 0.6} and "over the rim (0.1 at 0.6 m)" in repr(wide)
+    act = np.zeros(2)
+    # The closed form of the rim test, with 0.1 reached at 0.6 m instead of 0.3 m.
+    under, _ = _ball_at(env, (0.0, -0.15))
+    np.testing.assert_allclose(wide(under, act), 0.1 ** (((0.033 + 0.15) + 0.058) / 0.6) ** 2, atol=1e-12)
+    # The goal is where it was: 1 in the cup only.
+    for xz in [(0.0, -0.05), (0.0, 0.08), (0.1, -0.05)]:
+        obs, in_target = _ball_at(env, xz)
+        assert (wide(obs, act) == 1.0) == bool(in_target), xz
+    straight_wide = task_reward("ball_in_cup-catch", {"margin_m": 0.6})
+    np.testing.assert_allclose(
+        straight_wide(under, act), env.spec_task.reward(under, act) ** 0.25, atol=1e-12
+    )  # doubling the margin takes the fourth root of the Gaussian
+    for bad in (0.0, -0.3, float("nan")):
+        with pytest.raises(ValueError, match="margin_m must be a positive distance in m"):
+            task_reward("ball_in_cup-catch", {"margin_m": bad})
+    env.close()
+
+
 def test_finger_spin_spin_velocity_option_moves_where_the_reward_reaches_one():
     spec = get_task_spec("finger-spin")
     obs = finger_spin_observations([-30.0, -20.0, -15.0, -10.0, 0.0, 5.0])

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from mbrl_gym.common.array_ops import Array, clip, namespace, norm, tolerance
@@ -23,6 +25,10 @@ class BallInCupReward(TaskReward):
     then a rim's detour from the goal (about 0.2 m), not the few centimetres of the straight line
     through the wall: a planner on a learned model that lets the ball pass through the cup is no longer
     drawn to park it beneath. The reward is still 1 exactly where dm_control's is.
+
+    Option ``margin_m`` (m) is the distance where the Gaussian has fallen to 0.1 (default 0.3). Over the
+    rim a ball hanging at rest is 0.5 m from the cup, where the default pays 0.002 per step: a wider
+    margin gives a planner on a learned model a slope to swing the ball up from there.
     """
 
     kind = "surrogate"
@@ -30,10 +36,11 @@ class BallInCupReward(TaskReward):
     margin_m = 0.3
     option_help = {
         "rim_path": "1: the distance to the cup runs over its rim (a ball under the cup or beside its wall is "
-        "far from the goal); 0 (default): the straight line, the paper's"
+        "far from the goal); 0 (default): the straight line, the paper's",
+        "margin_m": "distance to the cup in m where the Gaussian falls to 0.1 (default 0.3)",
     }
 
-    def __init__(self, ctx: RewardContext, rim_path: float | None = None):
+    def __init__(self, ctx: RewardContext, rim_path: float | None = None, margin_m: float | None = None):
         super().__init__(ctx.layout, ctx.action_dim)
         model = ctx.physics.named.model
         xz = [0, 2]
@@ -45,10 +52,15 @@ class BallInCupReward(TaskReward):
         if rim_path not in (None, 0, 1):
             raise ValueError(f"ball_in_cup-catch's rim_path is 1 (on) or 0 (off), got {rim_path!r}")
         self.rim_path = bool(rim_path)
-        if self.rim_path:
-            self.description = (
-                "surrogate: 1 with the ball in the cup, Gaussian in its distance to the cup over the rim (0.1 at 0.3 m)"
-            )
+        if margin_m is not None:
+            if not (math.isfinite(margin_m) and margin_m > 0):
+                raise ValueError(f"ball_in_cup-catch's margin_m must be a positive distance in m, got {margin_m!r}")
+            self.margin_m = float(margin_m)
+        over = " over the rim" if self.rim_path else ""
+        self.description = (
+            f"surrogate: 1 with the ball in the cup, Gaussian in its distance to the cup{over} "
+            f"(0.1 at {self.margin_m:g} m)"
+        )
         # In the cup's frame: the target box's centre (the ball centre there is this minus target-minus-ball).
         target = model.site_pos["target"][xz].astype(np.float64)
         self.target_in_cup = (float(target[0]), float(target[1]))
