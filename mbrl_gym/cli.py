@@ -494,11 +494,16 @@ def _cmd_rank_plans(args: argparse.Namespace) -> int:
 
     _check_device(args.device)
     _threads(args)
+    overrides = _planner_overrides(args)
     dynamics = LearnedDynamics.from_checkpoint(
-        args.model, task=args.task, device=args.device, project_unit_pairs=args.unit_pairs
+        args.model,
+        task=args.task,
+        device=args.device,
+        project_unit_pairs=args.unit_pairs,
+        reward_options=overrides.get("reward_options"),
     )
     assert dynamics.task is not None  # from_checkpoint names the task or refuses
-    config = planner_preset(dynamics.task, **_planner_overrides(args))
+    config = planner_preset(dynamics.task, **overrides)
     dynamics.precision = config.precision
     if args.states_from == "dataset":
         if args.dataset is None:
@@ -664,7 +669,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--snapshots", type=int, nargs="+", help="only these snapshots' episodes")
     p.add_argument("--states", type=int, default=50, help="dataset states checked")
     p.add_argument("--seed", type=int, default=0, help="seeds the states drawn and the candidates")
-    _add_planner_flags(p, "--n-particles", "--noise-std", "--precision", "--uncertainty-penalty")
+    _add_planner_flags(p, "--n-particles", "--noise-std", "--precision", "--uncertainty-penalty", "--reward-option")
     p.add_argument("--unit-pairs", action="store_true", help=UNIT_PAIRS_HELP + "; also for a model trained without")
     p.add_argument("--device", default="cpu", help="torch device of the model: cpu, cuda, cuda:N or auto")
     p.add_argument("--out", help="write the summary and per-state results to this JSON file")

@@ -133,7 +133,8 @@ def rank_plans(
         dynamics: the model to check (not bound to an environment: a learned model).
         dataset: episodes that store the simulator state (``Episode.states``; ``mbrl-gym collect``
             records it), e.g. a held-out split.
-        config: the planner's settings (Table 1's: ``planner_preset(task)``).
+        config: the planner's settings (Table 1's: ``planner_preset(task)``); its ``reward_options`` are the
+            objective both score by (the model must be built with the same, as for planning).
         n_states: states to check.
         seed: seeds the draw of states and the planner's samples.
         task: the task whose simulator and reward to use; default the model's, else the dataset's (a model
@@ -187,7 +188,7 @@ def rank_plans(
                 f"{spec.name} has {spec.obs_dim} and {spec.action_dim}"
             )
         env.reset(seed=seed)
-        simulator = SimulatorDynamics(env, n_threads=n_threads)
+        simulator = SimulatorDynamics(env, n_threads=n_threads, reward_options=config.reward_options)
         ranker = _Ranker(
             env,
             dynamics,

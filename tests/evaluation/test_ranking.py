@@ -47,10 +47,10 @@ class ReplayedSimulator(Dynamics):
     """A 'model' that is the simulator itself, found from the observation (the dataset's states by
     observation), optionally with its rewards negated: the orderings rank_plans must recover exactly."""
 
-    def __init__(self, dataset: EpisodeDataset, sign: float = 1.0, dt: float | None = None):
+    def __init__(self, dataset: EpisodeDataset, sign: float = 1.0, dt: float | None = None, reward_options=None):
         self.env = make_dmc_env(dataset.info.task, control_timestep=dataset.info.control_dt)
         self.env.reset(seed=0)
-        self.simulator = SimulatorDynamics(self.env, dt=dt, n_threads=1)
+        self.simulator = SimulatorDynamics(self.env, dt=dt, n_threads=1, reward_options=reward_options)
         self.action_substeps = round(self.simulator.dt / dataset.info.control_dt)
         self.states = {ep.observations[t].tobytes(): ep.states[t] for ep in dataset for t in range(len(ep))}
         self.sign = sign
@@ -112,6 +112,28 @@ def test_the_simulator_as_its_own_model_ranks_perfectly_and_its_negation_backwar
     assert [(r.episode, r.step, r.true_mean) for r in again.states] == [
         (r.episode, r.step, r.true_mean) for r in report.states
     ]
+
+
+def test_the_planners_reward_options_are_what_both_rank_by():
+    # ball_in_cup's rim_path=1 measures the distance to the cup over its rim, never shorter than the straight
+    # line: a hanging ball earns less by it, and the simulator ranked by it still ranks perfectly.
+    data = random_dataset("ball_in_cup-catch", steps=20)
+    config = planner_preset("ball_in_cup-catch", n_particles=16, horizon_s=0.1, point_dt=0.05)
+    options = {"rim_path": 1.0}
+    plain = rank_plans(ReplayedSimulator(data), data, config, n_states=3, n_threads=1)
+    aimed = rank_plans(
+        ReplayedSimulator(data, reward_options=options),
+        data,
+        config.replace(reward_options=options),
+        n_states=3,
+        n_threads=1,
+    )
+    for a, b in zip(aimed.states, plain.states, strict=True):
+        assert (a.episode, a.step) == (b.episode, b.step)
+        assert a.true_mean <= b.true_mean and a.predicted_picked == pytest.approx(a.true_best)
+    assert sum(a.true_mean for a in aimed.states) < sum(b.true_mean for b in plain.states)
+    with pytest.raises(ValueError, match="reward_options"):
+        rank_plans(ReplayedSimulator(data), data, config.replace(reward_options=options), n_states=1, n_threads=1)
 
 
 def tiny_learned_model():

@@ -143,3 +143,6 @@ def test_rank_plans_command_ranks_a_trained_model_on_the_collected_states(datase
     assert record["states_from"] == "model" and record["time_limit_s"] == 0.1 and len(record["states"]) == 2
     assert main(["rank-plans", "--model", str(tmp_path / "m"), "--threads", "1"]) != 0
     assert "--dataset is needed" in capsys.readouterr().err
+    # The planner's objective reaches the ranking: cartpole's reward takes no options, and says so.
+    assert main([*args, "--states", "1", "--threads", "1", "--reward-option", "spin_velocity=20"]) != 0
+    assert "cartpole-swingup's reward takes no option" in capsys.readouterr().err
