@@ -32,7 +32,7 @@ def _in_tmp(tmp_path, monkeypatch):
 def test_every_example_has_a_smoke_test():
     tested = {"mpc_true_model", "collect_dataset", "train_and_plan", "model_learning_wrapper", "dyna_learned_env"}
     tested |= {"terminal_value_cartpole", "distill_cartpole", "uncertainty_penalty_cartpole", "compare_learning_runs"}
-    tested |= {"distill_refit", "random_episode_coverage", "ball_in_cup_reward_map"}
+    tested |= {"distill_refit", "random_episode_coverage", "ball_in_cup_reward_map", "continue_episode"}
     scripts = {p.stem for p in EXAMPLES.glob("*.py") if not p.stem.startswith("torchrl_")}
     assert scripts <= tested, f"examples without a smoke test: {sorted(scripts - tested)}"
 
@@ -200,3 +200,25 @@ def test_ball_in_cup_reward_map(tmp_path):
     assert (tmp_path / "map.png").is_file() and result["points"] == 0
     # Under the cup's bottom the straight line is short, the way over the rim long.
     assert result["rim_path=1"]["under_the_cup"] < 0.5 < 0.9 < result["straight (the paper's)"]["under_the_cup"]
+
+
+def test_continue_episode(tmp_path):
+    from mbrl_gym.cli import main
+
+    out = tmp_path / "eval"
+    flags = ["--time-limit-s", "0.2", "--n-particles", "8", "--no-progress", "--threads", "1", "--out", str(out)]
+    assert main(["evaluate", "--task", "cartpole-swingup", "--episodes", "1", "--seed", "3", *flags]) == 0
+    example = load_example("continue_episode")
+    taken = ["--from", str(out), "--seed", "3", "--at-s", "0.1", "--for-s", "0.05", "--n-particles", "8"]
+    result = example.main(taken)
+    assert result["steps"] == 5 and 0 <= result["score"] <= 1000
+    # The replay reaches the evaluation's own state: its observation there is the recorded one.
+    env, obs, task = example.replay_to(out, 3, 0.1)
+    from mbrl_gym.evaluation.runner import episode_trajectories
+
+    np.testing.assert_allclose(obs, episode_trajectories(out)[3].observations[10], atol=1e-6)
+    env.close()
+    with pytest.raises(ValueError, match="no trajectory of environment seed 4"):
+        example.main([*taken[:3], "4", *taken[4:]])
+    with pytest.raises(ValueError, match="outside the episode"):
+        example.replay_to(out, 3, 5.0)
