@@ -40,11 +40,24 @@ def replay_to(folder: Path, seed: int, at_s: float):
     if not 0 <= steps <= len(episode):
         raise ValueError(f"--at-s {at_s} is outside the episode ({len(episode) * env.control_dt:g} s)")
     obs, _ = env.reset(seed=seed)
-    for t, action in enumerate(episode.actions[:steps]):
+    for t in range(steps + 1):
         if not np.allclose(obs, episode.observations[t], atol=1e-5):
             raise RuntimeError(f"the replay left the recorded episode at step {t}: not the same environment")
-        obs, *_ = env.step(action)
+        if t < steps:
+            obs, *_ = env.step(episode.actions[t])
     return env, obs, task
+
+
+def reward_option(text: str) -> tuple[str, float]:
+    """``NAME=NUMBER`` as (name, number), as ``mbrl-gym evaluate --reward-option`` takes it."""
+    name, sep, value = text.partition("=")
+    try:
+        number = float(value)
+    except ValueError:
+        number = None
+    if not (sep and name) or number is None:
+        raise argparse.ArgumentTypeError(f"expected NAME=NUMBER (e.g. rim_path=1), got {text!r}")
+    return name, number
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
@@ -54,12 +67,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--at-s", type=float, required=True, help="when to take over, in s from the episode's start")
     parser.add_argument("--for-s", type=float, default=3.0, help="how long to plan on from there, in s")
     parser.add_argument("--model", default="true", help="'true' (the simulator) or a trained model.pt / run folder")
-    parser.add_argument("--reward-option", action="append", default=[], metavar="NAME=NUMBER")
+    parser.add_argument("--reward-option", type=reward_option, action="append", default=[], metavar="NAME=NUMBER")
     parser.add_argument("--n-particles", type=int, help="override the preset's candidates per replan")
     args = parser.parse_args(argv)
 
     env, obs, task = replay_to(args.folder, args.seed, args.at_s)
-    overrides: dict[str, Any] = {"reward_options": {k: float(v) for k, v in (o.split("=") for o in args.reward_option)}}
+    overrides: dict[str, Any] = {"reward_options": dict(args.reward_option)}
     if args.n_particles is not None:
         overrides["n_particles"] = args.n_particles
     config = planner_preset(task, **overrides)

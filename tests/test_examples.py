@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import importlib.util
 import math
 import sys
@@ -222,3 +223,6 @@ def test_continue_episode(tmp_path):
         example.main([*taken[:3], "4", *taken[4:]])
     with pytest.raises(ValueError, match="outside the episode"):
         example.replay_to(out, 3, 5.0)
+    assert example.reward_option("rim_path=1") == ("rim_path", 1.0)
+    with pytest.raises(argparse.ArgumentTypeError, match="expected NAME=NUMBER"):
+        example.reward_option("rim_path")

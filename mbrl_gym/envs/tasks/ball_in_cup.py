@@ -27,8 +27,9 @@ class BallInCupReward(TaskReward):
     drawn to park it beneath. The reward is still 1 exactly where dm_control's is.
 
     Option ``margin_m`` (m) is the distance where the Gaussian has fallen to 0.1 (default 0.3). Over the
-    rim a ball hanging at rest is 0.5 m from the cup, where the default pays 0.002 per step: a wider
-    margin gives a planner on a learned model a slope to swing the ball up from there.
+    rim a ball hanging at rest is 0.5 m from the cup, where the default pays 0.002 per step and 0.5 m
+    pays 0.1; a wider margin also pays more for every state short of the cup (docs/results.md measures
+    0.5 m on ball_in_cup's learned models: it did not help them).
     """
 
     kind = "surrogate"
