@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from mbrl_gym.envs import make_dmc_env
+from mbrl_gym.envs.rewards import parse_reward_option
 from mbrl_gym.evaluation.runner import episode_trajectories
 from mbrl_gym.planning import learned_model_policy, planner_preset, true_model_policy
 
@@ -49,15 +50,11 @@ def replay_to(folder: Path, seed: int, at_s: float):
 
 
 def reward_option(text: str) -> tuple[str, float]:
-    """``NAME=NUMBER`` as (name, number), as ``mbrl-gym evaluate --reward-option`` takes it."""
-    name, sep, value = text.partition("=")
+    """``--reward-option``'s type, as ``mbrl-gym evaluate`` takes it."""
     try:
-        number = float(value)
-    except ValueError:
-        number = None
-    if not (sep and name) or number is None:
-        raise argparse.ArgumentTypeError(f"expected NAME=NUMBER (e.g. rim_path=1), got {text!r}")
-    return name, number
+        return parse_reward_option(text)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:

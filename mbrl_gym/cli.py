@@ -141,16 +141,13 @@ def _planner_overrides(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _reward_option(text: str) -> tuple[str, float]:
-    """``NAME=VALUE`` of ``--reward-option`` as (name, number); argparse reports the ``ValueError``."""
-    name, sep, value = text.partition("=")
+    """``--reward-option``'s type: ``parse_reward_option``, its error in argparse's form."""
+    from mbrl_gym.envs.rewards import parse_reward_option
+
     try:
-        if not sep or not name:
-            raise ValueError
-        return name, float(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected NAME=NUMBER (e.g. spin_velocity=20), got {text!r}; `mbrl-gym envs` lists each reward's options"
-        ) from None
+        return parse_reward_option(text)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
 
 
 REWARD_OPTION_HELP = "NAME=NUMBER: an option of the task's reward the planner maximises (repeatable)"

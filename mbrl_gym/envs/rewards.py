@@ -98,6 +98,26 @@ class TaskReward(abc.ABC):
         return f"{type(self).__name__}({self.kind}: {self.description}{options})"
 
 
+def parse_reward_option(text: str) -> tuple[str, float]:
+    """``"NAME=NUMBER"`` (as ``--reward-option`` takes it) as ``(name, number)``.
+
+    Only the form is checked here; whether the task's reward takes ``name`` is ``task_reward``'s to say.
+
+    Raises:
+        ValueError: ``text`` is not a name, ``=`` and a number.
+    """
+    name, sep, value = text.partition("=")
+    try:
+        number = float(value) if sep and name.strip() else None
+    except ValueError:
+        number = None
+    if number is None:
+        raise ValueError(
+            f"expected NAME=NUMBER (e.g. spin_velocity=20), got {text!r}; `mbrl-gym envs` lists each reward's options"
+        )
+    return name.strip(), number
+
+
 # Called as factory(ctx, **options); a factory that takes options says which in an ``option_help`` dict.
 RewardFactory = Callable[..., TaskReward]
 _FACTORIES: dict[tuple[str, str], RewardFactory] = {}

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from mbrl_gym.envs import get_task_spec
-from mbrl_gym.envs.rewards import RewardFidelity
+from mbrl_gym.envs.rewards import RewardFidelity, parse_reward_option
 from mbrl_gym.envs.task_spec import task_reward
 
 EXACT_TASKS = [
@@ -305,6 +305,18 @@ def test_finger_spin_spin_velocity_option_moves_where_the_reward_reaches_one():
     assert task_reward("finger-spin") is spec.reward and task_reward("finger-spin", {}) is spec.reward
     torch_obs = torch.as_tensor(obs, dtype=torch.float32)
     np.testing.assert_allclose(margin(torch_obs, torch.zeros(6, 2)).numpy(), margin(obs, np.zeros((6, 2))), atol=1e-6)
+
+
+def test_a_reward_option_is_parsed_from_name_equals_number_and_a_malformed_one_is_refused():
+    assert parse_reward_option("spin_velocity=20") == ("spin_velocity", 20.0)
+    assert parse_reward_option(" margin_m =5e-1") == ("margin_m", 0.5)
+    for text in ("rim_path", "=1", "rim_path=", "rim_path=yes", "a=1=2"):
+        with pytest.raises(ValueError, match=f"expected NAME=NUMBER.*got {text!r}"):
+            parse_reward_option(text)
+    # Well formed, so parsed; the reward refuses the name (the test below), not the parser.
+    assert task_reward("finger-spin", dict([parse_reward_option("spin_velocity=15")])).options == {
+        "spin_velocity": 15.0
+    }
 
 
 def test_reward_options_a_reward_does_not_take_are_refused_by_name():
