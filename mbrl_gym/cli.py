@@ -239,6 +239,8 @@ def _cmd_collect(args: argparse.Namespace) -> int:
         action_repeat=args.action_repeat,
         hyperparams=hyperparams,
         deterministic_rollouts=args.deterministic,
+        rollout_noise_std=args.rollout_noise_std,
+        rollout_noise_correlation_s=args.rollout_noise_correlation_s,
         dataset_id=args.dataset_id,
         log_transitions=args.log_transitions,
         device=args.device,
@@ -246,7 +248,7 @@ def _cmd_collect(args: argparse.Namespace) -> int:
     _check_device(config.device)
     out = _check_out(args.out or f"runs/collect/{config.task}-{config.algo}-seed{config.seed}")
     _threads(args)
-    result = collect(config, out, progress=not args.no_progress)
+    result = collect(config, out, progress=not args.no_progress, snapshots_from=args.snapshots_from)
     print(f"load it with mbrl_gym.data.load_episodes({str(result.out_dir)!r})")
     print(f"or by id {result.dataset_id!r} with MINARI_DATASETS_PATH={result.out_dir / 'minari'}")
     return 0
@@ -611,6 +613,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--action-repeat", type=int, default=1, help="control steps per agent decision (all recorded)")
     p.add_argument("--hyperparams", help="algorithm kwargs as JSON, e.g. '{\"learning_starts\": 1000}'")
     p.add_argument("--deterministic", action="store_true", help="roll out mean actions instead of sampling")
+    p.add_argument(
+        "--rollout-noise-std",
+        type=float,
+        default=0.0,
+        help="noise added to every rollout action (x action half-range; training untouched)",
+    )
+    p.add_argument(
+        "--rollout-noise-correlation-s", type=float, default=0.0, help="the rollout noise's correlation time in s"
+    )
+    p.add_argument(
+        "--snapshots-from",
+        metavar="FOLDER",
+        help="roll out this finished collection's snapshots instead of training (same training settings)",
+    )
     p.add_argument("--dataset-id", help="Minari id (default mbrl_gym/<task>-<algo>-v0)")
     p.add_argument("--log-transitions", action="store_true", help="also store every training transition")
     p.add_argument("--device", default="cpu", help="torch device of the agent: cpu, cuda, cuda:N or auto")

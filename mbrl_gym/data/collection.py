@@ -108,6 +108,10 @@ class Collector:
         progress: tqdm bars for training and rollouts.
         callback: an extra SB3 callback for every training ``learn`` call (e.g. an ``EvalCallback``).
         log: where one-line messages go (None for silence).
+        snapshots_from: a finished collection folder whose trained snapshots this one rolls out instead of
+            training its own: the same agent's snapshots, rolled out otherwise (more episodes, noise, mean
+            actions). Its config must match ``config`` in everything but the rollouts' settings
+            (``ROLLOUT_FIELDS``). The snapshots are copied, so each folder stands alone.
     """
 
     def __init__(
@@ -118,7 +122,13 @@ class Collector:
         progress: bool = True,
         callback: BaseCallback | None = None,
         log: Callable[[str], Any] | None = print,
+        snapshots_from: str | Path | None = None,
     ):
+        if snapshots_from is not None and config.log_transitions:
+            raise ValueError(
+                "log_transitions records the agent's training, which a collection taking its snapshots from "
+                f"{snapshots_from} does not run; drop log_transitions (the source's training stream is its own)"
+            )
         self.config = config
         self.plan, env = resolve_collection(config)
         self._env: gym.Env | None = env  # the one env of the task for rollouts and dataset metadata
@@ -128,6 +138,7 @@ class Collector:
         self.callback = callback
         self.log: Callable[[str], Any] = log or (lambda *_: None)
         self.state = CollectionState()
+        self.snapshots_from = None if snapshots_from is None else Path(snapshots_from).expanduser().resolve()
         self._bar: Any = None
 
     @property
@@ -162,6 +173,8 @@ class Collector:
                         f"({config.total_timesteps} rounded to whole episodes)"
                     )
                 self.state = CollectionState.read(self.folder)
+                if self.snapshots_from is not None and not self.state.snapshots:
+                    self._adopt_snapshots(self.snapshots_from)
                 for index in range(len(self.state.snapshots), len(plan.snapshot_steps)):
                     self._train_to(index)
                 self._roll_out_missing()
@@ -230,6 +243,36 @@ class Collector:
             callbacks.append(self.callback)
         return CallbackList(callbacks)
 
+    def _adopt_snapshots(self, root: Path) -> None:
+        """Copy the trained snapshots of the finished collection at ``root`` and commit them as this one's."""
+        source = collection_folder(root)
+        recorded = source.saved_config()
+        if recorded is None:
+            raise ValueError(f"snapshots_from: {root} holds no collection (no config.json); give a collect folder")
+        mine, theirs = _training_part(self.config.comparable()), _training_part(_compared(recorded))
+        differ = [
+            f"{k}: {theirs.get(k)!r} -> {mine.get(k)!r}" for k in sorted(mine | theirs) if mine.get(k) != theirs.get(k)
+        ]
+        if differ:
+            raise ValueError(
+                f"snapshots_from: {root} trained its agent with another config ({', '.join(differ)}); only the "
+                f"rollouts' settings may differ ({', '.join(sorted(ROLLOUT_FIELDS))})"
+            )
+        state = CollectionState.read(source)
+        needed = len(self.plan.snapshot_steps)
+        if len(state.snapshots) < needed:
+            raise ValueError(
+                f"snapshots_from: {root} has trained {len(state.snapshots)} of its {needed} snapshots; "
+                "finish it first (rerun its collect command)"
+            )
+        for snapshot in state.snapshots:
+            atomic_write_bytes(self.folder.path(snapshot.path), source.path(snapshot.path).read_bytes())
+        self.state.snapshots = list(state.snapshots)
+        self.state.hyperparameters = state.hyperparameters
+        self.state.snapshots_from = str(root)
+        self.state.write(self.folder)  # the commit point: a rerun rolls these out and never trains
+        self.log(f"took the {needed} trained snapshots of {root} (no training)")
+
     def _commit_snapshot(self, snapshot: CollectedSnapshot, checkpoint: Checkpoint) -> None:
         """Record the snapshot and its checkpoint in ``progress.json``, then drop the previous checkpoint."""
         previous = self.state.checkpoint
@@ -282,14 +325,13 @@ class Collector:
     def _record(self, policy: Predictor, index: int, episode_index: int) -> Episode:
         """Rollout episode ``episode_index`` of snapshot ``index``, seeded from them, labelled with the snapshot."""
         config = self.config
-        noise = config.action_noise_sigma if config.algo == "td3" and not config.deterministic_rollouts else 0.0
         episode = record_episode(
             policy,
             self.env,
             seed=derive_seed(config.seed, _ROLLOUT_RESET, index, episode_index),
             deterministic=config.deterministic_rollouts,
             action_seed=derive_seed(config.seed, _ROLLOUT_ACTIONS, index, episode_index),
-            action_noise=noise,
+            action_noise=config.rollout_noise(),
             action_repeat=config.action_repeat,
         )
         timestep = self.state.snapshots[index].timestep
@@ -346,10 +388,34 @@ class Collector:
             writer.close()
 
 
+# What only the rollouts read: a collection taking another's snapshots (``snapshots_from``) may differ in these.
+ROLLOUT_FIELDS = frozenset(
+    {
+        "episodes_per_snapshot",
+        "deterministic_rollouts",
+        "rollout_noise_std",
+        "rollout_noise_correlation_s",
+        "test_fraction",
+        "dataset_id",
+        "log_transitions",
+        "device",
+    }
+)
+
+
+def _training_part(config: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in config.items() if k not in ROLLOUT_FIELDS}
+
+
+# Fields added to CollectConfig after folders were written without them, at the value those folders meant.
+_ADDED_FIELDS: dict[str, Any] = {"action_repeat": 1, "rollout_noise_std": 0.0, "rollout_noise_correlation_s": 0.0}
+
+
 def _compared(record: dict[str, Any]) -> dict[str, Any]:
-    """The part of a recorded config a rerun must match; folders from before ``action_repeat`` had none (= 1)."""
+    """The part of a recorded config a rerun must match; folders from before a field had it at its default."""
     plain = comparable(record)
-    plain.setdefault("action_repeat", 1)
+    for name, default in _ADDED_FIELDS.items():
+        plain.setdefault(name, default)
     return plain
 
 
@@ -360,10 +426,13 @@ def collect(
     progress: bool = True,
     callback: BaseCallback | None = None,
     log: Callable[[str], Any] | None = print,
+    snapshots_from: str | Path | None = None,
 ) -> CollectResult:
     """Run (or resume) a collection into ``out_dir`` and return where its dataset is.
 
     ``Collector(config, out_dir, ...).run()``; the arguments are ``Collector``'s. The config is checked
     in full before ``out_dir`` is created, so a refused one leaves nothing behind.
     """
-    return Collector(config, out_dir, progress=progress, callback=callback, log=log).run()
+    return Collector(
+        config, out_dir, progress=progress, callback=callback, log=log, snapshots_from=snapshots_from
+    ).run()

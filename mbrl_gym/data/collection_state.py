@@ -78,6 +78,8 @@ class CollectionState:
         hyperparameters: the agent's resolved hyperparameters (``describe_hyperparams``), recorded with
             the first snapshot.
         training_stream_path: the training-stream dataset's folder (``log_transitions``), once written.
+        snapshots_from: the collection folder whose trained snapshots this one took instead of training
+            (``Collector(snapshots_from=...)``), None where it trained its own.
         format_version: the layout of this record.
     """
 
@@ -86,6 +88,7 @@ class CollectionState:
     dataset_path: str | None = None
     hyperparameters: dict[str, Any] | None = None
     training_stream_path: str | None = None
+    snapshots_from: str | None = None
     format_version: int = FORMAT_VERSION
 
     def to_dict(self) -> dict[str, Any]:
@@ -100,6 +103,8 @@ class CollectionState:
             record["hyperparameters"] = self.hyperparameters
         if self.training_stream_path is not None:
             record["training_stream_path"] = self.training_stream_path
+        if self.snapshots_from is not None:
+            record["snapshots_from"] = self.snapshots_from
         return record
 
     @classmethod
@@ -117,6 +122,7 @@ class CollectionState:
             dataset_path=data.get("dataset_path"),
             hyperparameters=data.get("hyperparameters"),
             training_stream_path=data.get("training_stream_path"),
+            snapshots_from=data.get("snapshots_from"),
         )
 
     @classmethod

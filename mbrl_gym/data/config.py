@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
 from mbrl_gym.common.config import JsonConfig
 from mbrl_gym.data.agents import algorithm_class
+from mbrl_gym.data.rollout import CorrelatedNoise
 from mbrl_gym.envs.task_spec import get_task_spec, parse_task_name
 
 
@@ -41,6 +43,11 @@ class CollectConfig(JsonConfig):
         deterministic_rollouts: roll the snapshots out with their mean action instead of sampling.
         action_noise_sigma: TD3's Gaussian exploration noise (training and stochastic rollouts), in units
             of half the action range.
+        rollout_noise_std: exploration noise added to every rollout decision of any algorithm (training is
+            untouched), in units of half the action range; 0 (default) adds none. It replaces TD3's
+            ``action_noise_sigma`` in the rollouts. The dataset records the actions taken, noise included.
+        rollout_noise_correlation_s: the rollout noise's correlation time in seconds (``CorrelatedNoise``:
+            a planner's sustained strokes rather than a policy's jitter); 0 draws it afresh every decision.
         return_window: training episodes the recorded mean training return of a snapshot averages.
         test_fraction: share of each snapshot's episodes in the stored test split.
         dataset_id: the Minari id; default ``mbrl_gym/<task>-<algo>-v0``.
@@ -65,6 +72,8 @@ class CollectConfig(JsonConfig):
     hyperparams: dict[str, Any] = field(default_factory=dict)
     deterministic_rollouts: bool = False
     action_noise_sigma: float = 0.1
+    rollout_noise_std: float = 0.0
+    rollout_noise_correlation_s: float = 0.0
     return_window: int = 10
     test_fraction: float = 0.2
     dataset_id: str | None = None
@@ -114,8 +123,10 @@ class CollectConfig(JsonConfig):
             raise ValueError(f"CollectConfig.reward must be 'dense', 'task' or None, got {self.reward!r}")
         if self.reward == "dense" and not get_task_spec(self.task).has_batched_reward:
             raise ValueError(f"{self.task} has no dense (batched) reward; use reward='task'")
-        if self.action_noise_sigma < 0:
-            raise ValueError(f"CollectConfig.action_noise_sigma must be >= 0, got {self.action_noise_sigma}")
+        for name in ("action_noise_sigma", "rollout_noise_std", "rollout_noise_correlation_s"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"CollectConfig.{name} must be a finite number >= 0, got {value!r}")
         if self.dataset_id is not None and not _is_versioned(self.dataset_id):
             raise ValueError(
                 f"dataset_id must end in -v<N> (Minari's rule), e.g. 'mbrl_gym/x-v0'; got {self.dataset_id!r}"
@@ -141,6 +152,13 @@ class CollectConfig(JsonConfig):
         if self.reward is not None:
             kwargs["reward"] = self.reward
         return kwargs
+
+    def rollout_noise(self) -> CorrelatedNoise:
+        """The noise the snapshots' rollouts add to their actions (std 0: none)."""
+        if self.rollout_noise_std > 0:
+            return CorrelatedNoise(self.rollout_noise_std, self.rollout_noise_correlation_s)
+        td3_noise = self.action_noise_sigma if self.algo == "td3" and not self.deterministic_rollouts else 0.0
+        return CorrelatedNoise(td3_noise)
 
     def comparable(self) -> dict[str, Any]:
         """The config as plain JSON values (tuples as lists), for comparing with a saved one."""

@@ -181,6 +181,9 @@ def collection_metadata(
         "snapshot_decisions": list(plan.snapshot_decisions),
         "episodes_per_snapshot": config.episodes_per_snapshot,
         "deterministic_rollouts": config.deterministic_rollouts,
+        # What the rollouts added to the snapshots' actions (the recorded actions include it).
+        "rollout_noise": {"std": config.rollout_noise().std, "correlation_s": config.rollout_noise().correlation_s},
+        "snapshots_from": state.snapshots_from,
         "infos": {
             "state": "[T+1, state_size] float64 simulator state at each observation",
             "dense_reward": "[T] the task's batched reward of each step",

@@ -14,6 +14,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 import mbrl_gym.data.collection as collect_module
 from mbrl_gym.cli import main
 from mbrl_gym.data import CollectConfig, Collector, collect, derive_seed, load_episodes, plan_collection
+from mbrl_gym.data.rollout import CorrelatedNoise
 
 from .conftest import TINY, tiny_config
 
@@ -45,6 +46,7 @@ def test_the_dataset_round_trips_through_minari_with_its_metadata(tiny_collectio
     assert meta["hyperparameters"]["policy_kwargs"]["net_arch"] == [16, 16]
     assert meta["seeds"]["seed"] == 3 and meta["versions"]["stable-baselines3"]
     assert meta["collect_config"] == config.comparable()
+    assert meta["rollout_noise"] == {"std": 0.0, "correlation_s": 0.0} and meta["snapshots_from"] is None
     assert all(np.isfinite(s["mean_return"]) for s in meta["snapshots"])
     # Minari's normalised score with the stored reference scores is mbrl_gym's score / 1000.
     score = minari.get_normalized_score(dataset, np.array([episode.rewards.sum()]))[0] * 1000
@@ -462,3 +464,87 @@ def test_summary_plot_draws_a_mean_outside_its_percentile_range(tmp_path):
     summary = [{"snapshot": 0, "timestep": 100, "episodes": 20, "score": scores, "task_score": scores}]
     plot_summary(summary, tmp_path / "summary.png", "skewed")
     assert (tmp_path / "summary.png").stat().st_size > 0
+
+
+class NoTraining(Collector):
+    def _train_to(self, index):
+        raise AssertionError(f"trained snapshot {index}: it should have been taken from the source")
+
+
+def test_a_collection_rolls_out_another_ones_snapshots_with_correlated_noise_and_never_trains(
+    tiny_collection, tmp_path, monkeypatch
+):
+    config, source = tiny_collection
+    noisy = config.replace(
+        log_transitions=False, rollout_noise_std=0.5, rollout_noise_correlation_s=0.1, episodes_per_snapshot=2
+    )
+    result = NoTraining(noisy, tmp_path / "noisy", progress=False, log=None, snapshots_from=source.out_dir).run()
+    for snapshot in source.snapshots:
+        assert (result.out_dir / snapshot["path"]).read_bytes() == (source.out_dir / snapshot["path"]).read_bytes()
+    progress = json.loads((result.out_dir / "progress.json").read_text())
+    assert progress["snapshots_from"] == str(source.out_dir)
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(result.out_dir / "minari"))
+    meta = minari.load_dataset("mbrl_gym/cartpole-swingup-sac-v0").storage.metadata["mbrl_gym"]
+    assert meta["rollout_noise"] == {"std": 0.5, "correlation_s": 0.1}
+    assert meta["snapshots_from"] == str(source.out_dir) and meta["snapshots"] == source.snapshots
+    data, original = load_episodes(result.out_dir), load_episodes(source.out_dir)
+    assert len(data) == 6
+    policies = [SAC.load(source.out_dir / s["path"]) for s in source.snapshots]
+    carry = np.exp(-0.05 / 0.1)
+    for episode in data:
+        i, j = episode.snapshot, episode.id % 2
+        mine = original.filter(snapshots=i)[j]
+        np.testing.assert_array_equal(episode.observations[0], mine.observations[0])  # the same reset seeds
+        # Each action is the snapshot's own sample at that observation plus the AR(1) noise, clipped.
+        torch.manual_seed(derive_seed(3, 2, i, j))
+        rng, noise = np.random.default_rng(derive_seed(3, 2, i, j)), None
+        for t, observation in enumerate(episode.observations[:-1]):
+            own = policies[i].predict(observation)[0]
+            noise = CorrelatedNoise(0.5, 0.1).step(rng, noise, own.shape, carry)
+            np.testing.assert_array_equal(episode.actions[t], np.clip(own + noise, -1, 1).astype(np.float32))
+        assert not np.array_equal(episode.actions, mine.actions)
+
+
+def test_taking_snapshots_is_refused_where_the_training_differs_or_the_source_is_unfinished(tiny_collection, tmp_path):
+    config, source = tiny_collection
+    plain = config.replace(log_transitions=False)
+    with pytest.raises(ValueError, match=r"trained its agent with another config \(seed: 3 -> 4\); only the rollouts'"):
+        collect(plain.replace(seed=4), tmp_path / "a", progress=False, log=None, snapshots_from=source.out_dir)
+    with pytest.raises(ValueError, match="log_transitions records the agent's training"):
+        collect(config, tmp_path / "b", progress=False, log=None, snapshots_from=source.out_dir)
+    with pytest.raises(ValueError, match="holds no collection"):
+        collect(plain, tmp_path / "c", progress=False, log=None, snapshots_from=tmp_path)
+    unfinished = tmp_path / "unfinished"
+    shutil.copytree(source.out_dir, unfinished)
+    progress = json.loads((unfinished / "progress.json").read_text())
+    (unfinished / "progress.json").write_text(json.dumps({**progress, "snapshots": progress["snapshots"][:1]}))
+    with pytest.raises(ValueError, match="has trained 1 of its 3 snapshots; finish it first"):
+        collect(plain, tmp_path / "d", progress=False, log=None, snapshots_from=unfinished)
+
+
+def test_a_folder_written_before_the_rollout_noise_existed_still_resumes(tiny_collection, tmp_path):
+    config, source = tiny_collection
+    out = tmp_path / "old"
+    shutil.copytree(source.out_dir, out)
+    recorded = json.loads((out / "config.json").read_text())
+    old = {k: v for k, v in recorded.items() if not k.startswith("rollout_noise")}
+    assert old != recorded
+    (out / "config.json").write_text(json.dumps(old))
+    assert collect(config, out, progress=False, log=None).summary == source.summary
+    with pytest.raises(ValueError, match=r"another config \(rollout_noise_std: 0.0 -> 0.2\)"):
+        collect(config.replace(rollout_noise_std=0.2), out, progress=False, log=None)
+
+
+def test_the_cli_rolls_out_a_finished_collections_snapshots_with_noise(tiny_collection, tmp_path, capsys):
+    _, source = tiny_collection
+    common = ["collect", "--task", TINY["task"], "--timesteps", str(TINY["total_timesteps"])]
+    common += ["--snapshots", "3", "--episodes-per-snapshot", "2", "--control-dt", "0.05", "--time-limit-s", "0.5"]
+    common += ["--seed", "3", "--hyperparams", json.dumps(TINY["hyperparams"]), "--no-progress", "--threads", "1"]
+    noise = ["--rollout-noise-std", "0.4", "--rollout-noise-correlation-s", "0.2"]
+    out = tmp_path / "noisy"
+    assert main([*common, *noise, "--snapshots-from", str(source.out_dir), "--out", str(out)]) == 0
+    assert f"took the 3 trained snapshots of {source.out_dir}" in capsys.readouterr().out
+    recorded = json.loads((out / "config.json").read_text())
+    assert recorded["rollout_noise_std"] == 0.4 and recorded["rollout_noise_correlation_s"] == 0.2
+    assert main([*common, "--rollout-noise-std", "-1", "--out", str(tmp_path / "bad")]) == 2
+    assert "rollout_noise_std must be a finite number >= 0, got -1.0" in capsys.readouterr().err
