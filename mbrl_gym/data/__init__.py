@@ -44,6 +44,7 @@ _EXPORTS = {
     "percentiles": "mbrl_gym.data.summary",
     "plan_collection": "mbrl_gym.data.collection_plan",
     "record_episode": "mbrl_gym.data.rollout",
+    "CorrelatedNoise": "mbrl_gym.data.rollout",
     "save_model_atomic": "mbrl_gym.data.callbacks",
     "snapshot_schedule": "mbrl_gym.data.schedule",
     "snapshot_summary": "mbrl_gym.data.summary",
@@ -67,7 +68,7 @@ if TYPE_CHECKING:
     from mbrl_gym.data.episode import Episode
     from mbrl_gym.data.loader import DatasetInfo, EpisodeDataset, load_episodes, split_episodes
     from mbrl_gym.data.minari_io import open_minari, write_dataset
-    from mbrl_gym.data.rollout import record_episode
+    from mbrl_gym.data.rollout import CorrelatedNoise, record_episode
     from mbrl_gym.data.schedule import snapshot_schedule
     from mbrl_gym.data.summary import percentiles, snapshot_summary
     from mbrl_gym.data.windows import Transitions, Windows, WindowSet
@@ -94,6 +95,7 @@ __all__ = [
     "CollectionPlan",
     "CollectionState",
     "Collector",
+    "CorrelatedNoise",
     "DatasetInfo",
     "Episode",
     "EpisodeRecorder",
