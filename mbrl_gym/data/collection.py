@@ -362,10 +362,10 @@ class Collector:
         self.log(format_summary(summary, f"{title}: normalised score of {config.episodes_per_snapshot} episodes each"))
         wall = wall_times(self.state, rows)
         dataset = self.folder.path(self.state.dataset_path)
-        self.log(
-            f"dataset {config.resolved_dataset_id}: {dataset} "
-            f"(training {wall['training']:.0f} s, rollouts {wall['rollouts']:.0f} s)"
-        )
+        trained = f"training {wall['training']:.0f} s"
+        if self.state.snapshots_from:
+            trained = f"snapshots from {self.state.snapshots_from}, trained there in {wall['training']:.0f} s"
+        self.log(f"dataset {config.resolved_dataset_id}: {dataset} ({trained}, rollouts {wall['rollouts']:.0f} s)")
         return CollectResult(
             out_dir=self.folder.root,
             dataset_id=config.resolved_dataset_id,

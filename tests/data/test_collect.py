@@ -543,7 +543,9 @@ def test_the_cli_rolls_out_a_finished_collections_snapshots_with_noise(tiny_coll
     noise = ["--rollout-noise-std", "0.4", "--rollout-noise-correlation-s", "0.2"]
     out = tmp_path / "noisy"
     assert main([*common, *noise, "--snapshots-from", str(source.out_dir), "--out", str(out)]) == 0
-    assert f"took the 3 trained snapshots of {source.out_dir}" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert f"took the 3 trained snapshots of {source.out_dir}" in printed
+    assert f"snapshots from {source.out_dir}, trained there in" in printed
     recorded = json.loads((out / "config.json").read_text())
     assert recorded["rollout_noise_std"] == 0.4 and recorded["rollout_noise_correlation_s"] == 0.2
     assert main([*common, "--rollout-noise-std", "-1", "--out", str(tmp_path / "bad")]) == 2
