@@ -46,8 +46,8 @@ class CollectConfig(JsonConfig):
         rollout_noise_std: exploration noise added to every rollout decision of any algorithm (training is
             untouched), in units of half the action range; 0 (default) adds none. It replaces TD3's
             ``action_noise_sigma`` in the rollouts. The dataset records the actions taken, noise included.
-        rollout_noise_correlation_s: the rollout noise's correlation time in seconds (``CorrelatedNoise``:
-            a planner's sustained strokes rather than a policy's jitter); 0 draws it afresh every decision.
+        rollout_noise_correlation_s: the rollout noise's correlation time in seconds (``CorrelatedNoise``);
+            0 draws it afresh every decision.
         return_window: training episodes the recorded mean training return of a snapshot averages.
         test_fraction: share of each snapshot's episodes in the stored test split.
         dataset_id: the Minari id; default ``mbrl_gym/<task>-<algo>-v0``.

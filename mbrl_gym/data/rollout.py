@@ -25,8 +25,9 @@ class Predictor(Protocol):
 class CorrelatedNoise:
     """Exploration noise that persists: a stationary Gaussian AR(1) (Ornstein-Uhlenbeck) process per action entry.
 
-    A planner pushes in sustained, often saturated strokes; a policy's own sampled actions seldom do. Added to
-    a snapshot's actions, this noise puts such strokes into a dataset. Each decision's noise is
+    Added to a snapshot's actions, it widens the actions a dataset holds around the agent's, with strokes that
+    last about ``correlation_s`` as a planner's candidates do (whether a model then plans better is the task's
+    to say: on walker-walk it did not, docs/results.md). Each decision's noise is
     ``a * previous + sqrt(1 - a**2) * std * N(0, 1)`` with ``a = exp(-decision_dt / correlation_s)``, the first
     drawn from the stationary law, so every decision's noise has standard deviation ``std`` and two decisions
     ``d`` seconds apart correlate by ``exp(-d / correlation_s)``.
