@@ -6,6 +6,7 @@ in a temporary Minari root that is renamed into place, so a kill while writing l
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
 from typing import Any, cast
 
@@ -182,7 +183,7 @@ def collection_metadata(
         "episodes_per_snapshot": config.episodes_per_snapshot,
         "deterministic_rollouts": config.deterministic_rollouts,
         # What the rollouts added to the snapshots' actions (the recorded actions include it).
-        "rollout_noise": {"std": config.rollout_noise().std, "correlation_s": config.rollout_noise().correlation_s},
+        "rollout_noise": dataclasses.asdict(config.rollout_noise()),
         "snapshots_from": state.snapshots_from,
         "infos": {
             "state": "[T+1, state_size] float64 simulator state at each observation",

@@ -52,7 +52,9 @@ class CorrelatedNoise:
             raise ValueError(f"decision_dt must be a positive time in s, got {decision_dt!r}")
         return math.exp(-decision_dt / self.correlation_s) if self.correlation_s > 0 else 0.0
 
-    def step(self, rng: np.random.Generator, previous: np.ndarray | None, shape: tuple[int, ...], carry: float):
+    def step(
+        self, rng: np.random.Generator, previous: np.ndarray | None, shape: tuple[int, ...], carry: float
+    ) -> np.ndarray:
         """The next decision's noise after ``previous`` (None: the first, from the stationary law)."""
         shock = rng.standard_normal(shape) * self.std
         return shock if previous is None else carry * previous + math.sqrt(1.0 - carry * carry) * shock

@@ -14,6 +14,7 @@ planning objective other than dm_control's threshold, say); it lists them in ``o
 from __future__ import annotations
 
 import abc
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, ClassVar, Literal
@@ -111,7 +112,7 @@ def parse_reward_option(text: str) -> tuple[str, float]:
         number = float(value) if sep and name.strip() else None
     except ValueError:
         number = None
-    if number is None:
+    if number is None or not math.isfinite(number):
         raise ValueError(
             f"expected NAME=NUMBER (e.g. spin_velocity=20), got {text!r}; `mbrl-gym envs` lists each reward's options"
         )

@@ -310,7 +310,7 @@ def test_finger_spin_spin_velocity_option_moves_where_the_reward_reaches_one():
 def test_a_reward_option_is_parsed_from_name_equals_number_and_a_malformed_one_is_refused():
     assert parse_reward_option("spin_velocity=20") == ("spin_velocity", 20.0)
     assert parse_reward_option(" margin_m =5e-1") == ("margin_m", 0.5)
-    for text in ("rim_path", "=1", "rim_path=", "rim_path=yes", "a=1=2"):
+    for text in ("rim_path", "=1", "rim_path=", "rim_path=yes", "a=1=2", "rim_path=nan", "margin_m=inf"):
         with pytest.raises(ValueError, match=f"expected NAME=NUMBER.*got {text!r}"):
             parse_reward_option(text)
     # Well formed, so parsed; the reward refuses the name (the test below), not the parser.
