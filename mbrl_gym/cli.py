@@ -278,7 +278,14 @@ def _cmd_train_model(args: argparse.Namespace) -> int:
         if v is not None
     }
     _check_device(args.device)
+    if args.added_share is not None and not args.add_episodes:
+        raise ValueError("--added-share is the share of each batch from --add-episodes: give the evaluation folders")
     out = _check_out(args.out or f"runs/models/{args.kind}")
+    added = None
+    if args.add_episodes:
+        from mbrl_gym.evaluation.runner import evaluation_episodes
+
+        added = evaluation_episodes(*args.add_episodes)
     _threads(args)
     result = train_from_dataset(
         args.dataset,
@@ -290,6 +297,8 @@ def _cmd_train_model(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
         clip_position_limits=args.clip_limits,
         project_unit_pairs=args.unit_pairs,
+        added=added,
+        added_share=args.added_share,
     )
     best = result.best
     print(
@@ -640,6 +649,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--kind", choices=["deterministic", "stochastic"], default="deterministic")
     p.add_argument("--out", help="run folder (default runs/models/<kind>); reruns resume")
     p.add_argument("--snapshots", type=int, nargs="+", help="train on these snapshots' episodes only")
+    p.add_argument(
+        "--add-episodes",
+        nargs="+",
+        metavar="EVAL_FOLDER",
+        help="also train on these evaluation folders' episodes (e.g. the true model's), split 80/20 by episode",
+    )
+    p.add_argument(
+        "--added-share",
+        type=float,
+        help="with --add-episodes: their share of every batch and of the validation (default: all windows alike)",
+    )
     p.add_argument("--horizon", type=int, help="multi-step loss horizon H (default: Table 1)")
     p.add_argument("--schedule", choices=["constant", "linear"], help="grow H linearly over training")
     p.add_argument("--input-noise", type=float, help="input noise lambda (default: Table 1)")

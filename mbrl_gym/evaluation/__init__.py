@@ -2,7 +2,13 @@
 
 from mbrl_gym.evaluation.episodes import EpisodeResult, run_episode, summarize
 from mbrl_gym.evaluation.ranking import PlanRanking, StateRanking, planner_episodes, rank_plans
-from mbrl_gym.evaluation.runner import EvaluationConfig, episode_trajectories, evaluate, finished_episodes
+from mbrl_gym.evaluation.runner import (
+    EvaluationConfig,
+    episode_trajectories,
+    evaluate,
+    evaluation_episodes,
+    finished_episodes,
+)
 
 __all__ = [
     "EpisodeResult",
@@ -11,6 +17,7 @@ __all__ = [
     "PlanRanking",
     "StateRanking",
     "evaluate",
+    "evaluation_episodes",
     "finished_episodes",
     "planner_episodes",
     "rank_plans",

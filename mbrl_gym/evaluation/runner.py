@@ -7,7 +7,7 @@ import csv
 import io
 import json
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -29,6 +29,7 @@ from mbrl_gym.planning.config import TRUE_MODEL, PlannerConfig, planner_preset
 from mbrl_gym.planning.mpc_policy import MPCPolicy, learned_model_policy, true_model_policy
 
 if TYPE_CHECKING:
+    from mbrl_gym.data.loader import EpisodeDataset
     from mbrl_gym.planning.learned import LearnedDynamics
 
 
@@ -436,6 +437,63 @@ def episode_trajectories(out_dir: str | Path) -> dict[int, Episode]:
         for r in finished_episodes(out_dir)
         if (p := trajectory_path(out_dir, r.seed)).is_file()
     }
+
+
+def evaluation_episodes(*out_dirs: str | Path) -> EpisodeDataset:
+    """The kept trajectories of one or more evaluation folders of a task as one dataset of episodes, to train a
+    model on what a planner did (``train_from_dataset(added=...)``, ``mbrl-gym train-model --add-episodes``): a
+    true-model planner's episodes hold the states and actions of the task done well.
+
+    The episodes are in the folders' order, each folder's by environment seed, and carry no snapshot; the
+    ``DatasetInfo`` names the folders, the task and the environment's control step their ``config.json`` records.
+
+    Raises:
+        FileNotFoundError: a path holds no evaluation's ``config.json``.
+        ValueError: no folder given; folders of other tasks or control steps; a folder without a finished
+            episode's trajectory; an unreadable trajectory file.
+    """
+    from mbrl_gym.data.loader import DatasetInfo, EpisodeDataset
+
+    if not out_dirs:
+        raise ValueError("evaluation_episodes needs at least one evaluation folder")
+    episodes: list[Episode] = []
+    first: dict[str, Any] | None = None
+    for out_dir in out_dirs:
+        folder = Path(out_dir)
+        record = RunFolder(folder, "evaluation").saved_config()
+        if record is None or "evaluation" not in record:
+            raise FileNotFoundError(f"{folder} is not an evaluation folder (no config.json of `mbrl-gym evaluate`)")
+        timing = {
+            "task": record["evaluation"]["task"],
+            "control_dt": record.get("env_kwargs", {}).get("control_timestep"),
+        }
+        if first is None:
+            first = timing
+        elif timing != first:
+            raise ValueError(
+                f"evaluation folder {folder} is of {timing['task']} at a control step of {timing['control_dt']} s, "
+                f"{out_dirs[0]} of {first['task']} at {first['control_dt']} s: give folders of one task and step"
+            )
+        by_seed = episode_trajectories(folder)
+        if not by_seed:
+            raise ValueError(
+                f"evaluation folder {folder} has no finished episode with a kept trajectory; let it finish an episode"
+            )
+        episodes += [replace(episode, seed=seed) for seed, episode in sorted(by_seed.items())]
+    assert first is not None
+    episodes = [replace(episode, id=i) for i, episode in enumerate(episodes)]
+    info = DatasetInfo(
+        dataset_id="evaluation " + " + ".join(str(Path(d)) for d in out_dirs),
+        path=Path(out_dirs[0]),
+        task=first["task"],
+        env_id=None,
+        obs_dim=int(episodes[0].observations.shape[1]),
+        action_dim=int(episodes[0].actions.shape[1]),
+        control_dt=first["control_dt"],
+        physics_dt=None,
+        metadata={"evaluations": [str(Path(d)) for d in out_dirs], "seeds": [e.seed for e in episodes]},
+    )
+    return EpisodeDataset(episodes, info)
 
 
 def finished_episodes(out_dir: str | Path, seeds: Iterable[int] | None = None) -> list[EpisodeResult]:

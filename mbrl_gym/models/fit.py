@@ -5,13 +5,17 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
+from mbrl_gym.common.device import resolve_device
 from mbrl_gym.common.timesteps import multiple_of
-from mbrl_gym.envs.task_spec import get_task_spec
+from mbrl_gym.envs.task_spec import TaskSpec, get_task_spec
 from mbrl_gym.models.config import MODEL_PRESETS, ModelKind, model_preset
-from mbrl_gym.models.data import Trajectories
-from mbrl_gym.models.trainer import FitResult, train_model
+from mbrl_gym.models.data import MixedWindowSampler, Trajectories, WindowSampler
+from mbrl_gym.models.trainer import FitResult, Trainer
+
+if TYPE_CHECKING:
+    from mbrl_gym.data.loader import EpisodeDataset
 
 
 def train_from_dataset(
@@ -24,6 +28,8 @@ def train_from_dataset(
     progress: bool = True,
     clip_position_limits: bool = False,
     project_unit_pairs: bool = False,
+    added: Any = None,
+    added_share: float | None = None,
 ) -> FitResult:
     """Fit the task's Table 1 model of ``kind`` (with overrides) on a dataset's training episodes,
     validating on its held-out ones (the split stored with the dataset). For a task without a Table 1
@@ -40,9 +46,21 @@ def train_from_dataset(
             ranges (``TaskSpec.position_limits`` into ``ModelConfig.position_limits``).
         project_unit_pairs: the model keeps its predictions of angles observed as (cosine, sine) pairs on the
             unit circle (``TaskSpec.unit_pairs`` into ``ModelConfig.unit_pairs``).
+        added: more episodes of the same task and control step to train on beside the dataset's: an
+            ``EpisodeDataset`` (e.g. a true-model evaluation's episodes, ``mbrl_gym.evaluation.evaluation_episodes``)
+            or what ``load_episodes`` accepts. They are split 80/20 by episode (their stored split where they
+            have one) and their held-out episodes join the validation.
+        added_share: with ``added``, the share of every batch drawn from its training episodes, the rest from the
+            dataset's, and the validation weighted alike (strictly between 0 and 1); None draws every window
+            alike from the pooled episodes.
     """
     from mbrl_gym.data.loader import load_episodes
 
+    if added_share is not None:
+        if added is None:
+            raise ValueError("added_share is the share of each batch from the added episodes: give them (added=...)")
+        if not 0.0 < added_share < 1.0:
+            raise ValueError(f"added_share is a share of each batch, strictly between 0 and 1, got {added_share}")
     episodes = load_episodes(source, snapshots=snapshots)
     task = episodes.info.task
     if task is None:
@@ -85,13 +103,67 @@ def train_from_dataset(
         "train_episodes": len(train),
         "test_episodes": len(test),
     }
-    test_trajectories = Trajectories.from_episodes(test)
-    result = train_model(
-        Trajectories.from_episodes(train), test_trajectories, model_config, training, out_dir, meta, progress
-    )
+    train_data, test_data = Trajectories.from_episodes(train), Trajectories.from_episodes(test)
+    sampler, test_shares = None, None
+    if added is not None:
+        added_train, added_test = _added_split(added, episodes, spec, model_config.dt)
+        meta["added"] = {
+            "source": added_train.info.dataset_id,
+            "share": added_share,
+            "train_episodes": len(added_train),
+            "test_episodes": len(added_test),
+        }
+        extra_train, extra_test = Trajectories.from_episodes(added_train), Trajectories.from_episodes(added_test)
+        if added_share is not None:
+            k = multiple_of(model_config.dt, train_data.dt)
+            assert k is not None  # the dataset's step was checked above
+            device = resolve_device(training.device, "TrainingConfig.device")
+            sampler = MixedWindowSampler(
+                [
+                    WindowSampler(part.subsample(k), training.multi_step_horizon, device)
+                    for part in (train_data, extra_train)
+                ],
+                [1 - added_share, added_share],
+            )
+            test_shares = [(test_data, 1 - added_share), (extra_test, added_share)]
+        # The pooled episodes give the data statistics (and the validation, where windows are drawn alike).
+        train_data, test_data = _pooled(train_data, extra_train), _pooled(test_data, extra_test)
+    trainer = Trainer(train_data, test_data, model_config, training, sampler=sampler, test_shares=test_shares)
+    result = trainer.fit(out_dir, meta, progress)
     if out_dir is not None:
-        write_open_loop_plot(result.model, test_trajectories, Path(out_dir) / "open_loop.png", spec.layout.sizes())
+        write_open_loop_plot(result.model, test_data, Path(out_dir) / "open_loop.png", spec.layout.sizes())
     return result
+
+
+def _pooled(first: Trajectories, second: Trajectories) -> Trajectories:
+    return Trajectories(first.observations + second.observations, first.actions + second.actions, first.dt)
+
+
+def _added_split(
+    added: Any, dataset: EpisodeDataset, spec: TaskSpec, model_dt: float
+) -> tuple[EpisodeDataset, EpisodeDataset]:
+    """``added`` loaded and checked against the dataset it joins (task, sizes, control step), split by episode."""
+    from mbrl_gym.data.loader import EpisodeDataset, load_episodes
+
+    extra = added if isinstance(added, EpisodeDataset) else load_episodes(added)
+    name = extra.info.dataset_id
+    extra.check_compatible(spec, control_dt=model_dt)
+    if (
+        extra.info.control_dt is None
+        or dataset.info.control_dt is None
+        or (multiple_of(extra.info.control_dt, dataset.info.control_dt) != 1)
+    ):
+        raise ValueError(
+            f"the added episodes ({name}) step every {extra.info.control_dt} s and dataset "
+            f"{dataset.info.dataset_id} every {dataset.info.control_dt} s: add episodes recorded at the dataset's "
+            "control step (evaluate --control-dt)"
+        )
+    train, test = extra.split()
+    if len(train) == 0 or len(test) == 0:
+        raise ValueError(
+            f"the added episodes ({name}) are {len(extra)}: at least 2 are needed, one to train on and one held out"
+        )
+    return train, test
 
 
 def write_open_loop_plot(

@@ -309,3 +309,45 @@ def test_an_unreadable_trajectory_names_its_file(tmp_path):
     # A folder from before trajectories were kept (or with one removed) lists the episodes that have one.
     (out / "trajectories" / "seed_000000.npz").unlink()
     assert episode_trajectories(out) == {}
+
+
+def test_evaluation_folders_read_as_one_dataset_of_their_episodes(tmp_path):
+    from mbrl_gym.evaluation import evaluation_episodes, finished_episodes
+
+    evaluate(small(), PLANNER, out_dir=tmp_path / "a", progress=False)
+    evaluate(small(seed=5, episodes=1), PLANNER, out_dir=tmp_path / "b", progress=False)
+    data = evaluation_episodes(tmp_path / "a", tmp_path / "b")
+    assert (data.info.task, data.info.control_dt, data.info.obs_dim, data.info.action_dim) == (
+        "cartpole-swingup",
+        0.01,
+        5,
+        1,
+    )
+    assert [e.seed for e in data] == [0, 1, 5] and data.episode_ids == [0, 1, 2]
+    assert all(e.snapshot is None for e in data)
+    for episode, folder, seed in zip(data, ["a", "a", "b"], [0, 1, 5], strict=True):
+        kept = episode_trajectories(tmp_path / folder)[seed]
+        np.testing.assert_array_equal(episode.observations, kept.observations)
+        np.testing.assert_array_equal(episode.actions, kept.actions)
+    scores = {r.seed: r.score for r in finished_episodes(tmp_path / "a")}
+    assert data[1].rewards.sum() * 1000 / 20 == pytest.approx(scores[1], rel=1e-9)
+    train, test = data.split()  # no stored split: a seeded 80/20 one, both sides non-empty
+    assert len(train) + len(test) == 3 and len(train) and len(test)
+
+
+def test_evaluation_episodes_refuses_what_is_no_set_of_evaluations_of_one_task(tmp_path):
+    from mbrl_gym.evaluation import evaluation_episodes
+
+    with pytest.raises(ValueError, match="at least one evaluation folder"):
+        evaluation_episodes()
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(FileNotFoundError, match=r"empty is not an evaluation folder"):
+        evaluation_episodes(tmp_path / "empty")
+    evaluate(small(episodes=1), PLANNER, out_dir=tmp_path / "fine", progress=False)
+    coarse = PLANNER.replace(replan_interval_s=0.05)
+    evaluate(small(episodes=1, control_dt=0.05), coarse, out_dir=tmp_path / "coarse", progress=False)
+    with pytest.raises(ValueError, match=r"coarse is of cartpole-swingup at a control step of 0.05 s, .*fine of "):
+        evaluation_episodes(tmp_path / "fine", tmp_path / "coarse")
+    (tmp_path / "fine" / "trajectories" / "seed_000000.npz").unlink()
+    with pytest.raises(ValueError, match="no finished episode with a kept trajectory"):
+        evaluation_episodes(tmp_path / "fine")

@@ -146,3 +146,126 @@ def test_rank_plans_command_ranks_a_trained_model_on_the_collected_states(datase
     # The planner's objective reaches the ranking: cartpole's reward takes no options, and says so.
     assert main([*args, "--states", "1", "--threads", "1", "--reward-option", "spin_velocity=20"]) != 0
     assert "cartpole-swingup's reward takes no option" in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def planned(tmp_path_factory):
+    """Three 0.5 s cartpole episodes of the true-model planner at the dataset's 0.05 s step, in two folders."""
+    from mbrl_gym.evaluation import EvaluationConfig, evaluate
+    from mbrl_gym.planning import planner_preset
+
+    planner = planner_preset("cartpole-swingup", n_particles=20, horizon_s=0.3, point_dt=0.1, replan_interval_s=0.05)
+    root = tmp_path_factory.mktemp("planned")
+    for name, seed, episodes in (("a", 0, 2), ("b", 7, 1)):
+        config = EvaluationConfig(
+            task="cartpole-swingup", episodes=episodes, seed=seed, time_limit_s=0.5, control_dt=0.05, n_threads=1
+        )
+        evaluate(config, planner, out_dir=root / name, progress=False)
+    return root
+
+
+def test_added_episodes_take_their_share_of_every_batch_and_of_the_validation(dataset, planned, tmp_path, monkeypatch):
+    import numpy as np
+
+    import mbrl_gym.models.fit as fit
+    from mbrl_gym.data import load_episodes
+    from mbrl_gym.evaluation import evaluation_episodes
+    from mbrl_gym.models.data import Trajectories
+    from mbrl_gym.models.trainer import evaluate_model
+
+    added = evaluation_episodes(planned / "a", planned / "b")
+    samplers = []
+
+    class Spy(fit.MixedWindowSampler):
+        def __init__(self, sources, fractions):
+            super().__init__(sources, fractions)
+            samplers.append(self)
+
+    monkeypatch.setattr(fit, "MixedWindowSampler", Spy)
+    training = {**SMALL_TRAINING, "batch_size": 20}
+    result = train_from_dataset(
+        dataset,
+        out_dir=tmp_path / "m",
+        model_overrides=SMALL_MODEL,
+        training_overrides=training,
+        progress=False,
+        added=added,
+        added_share=0.25,
+    )
+    (sampler,) = samplers
+    assert sampler.counts(20) == [15, 5]
+    own_train, own_test = load_episodes(dataset).split()
+    added_train, added_test = added.split()
+    assert len(added_train) + len(added_test) == 3 and len(added_test) >= 1
+    # The sources are the dataset's training windows and the added training episodes' (H = 2 at 0.05 s).
+    windows = [sum(len(e) - 1 for e in part) for part in (own_train, added_train)]
+    assert [len(source) for source in sampler.sources] == windows
+    model, meta = load_model(tmp_path / "m")
+    assert meta["added"] == {
+        "source": added.info.dataset_id,
+        "share": 0.25,
+        "train_episodes": len(added_train),
+        "test_episodes": len(added_test),
+    }
+    # The data statistics are the pooled training episodes'.
+    pooled = np.concatenate([e.observations[:-1] for e in [*own_train, *added_train]])
+    np.testing.assert_allclose(model.obs_var.numpy(), pooled.var(0, ddof=1), rtol=1e-4)
+
+    # The kept model's validation is the weighted mean of its errors on the two held-out sets.
+    settings = meta["training_config"]
+
+    def held_out(part):
+        data = Trajectories.from_episodes(part)
+        return evaluate_model(model, data, settings["trajectory_horizon_s"], seed=settings["seed"])
+
+    mixed = 0.75 * held_out(own_test)["trajectory_mse"] + 0.25 * held_out(added_test)["trajectory_mse"]
+    assert result.best["trajectory_mse"] == pytest.approx(mixed, rel=1e-5)
+
+
+def test_added_episodes_drawn_alike_join_the_pooled_windows(dataset, planned):
+    from mbrl_gym.evaluation import evaluation_episodes
+
+    result = train_from_dataset(
+        dataset,
+        model_overrides=SMALL_MODEL,
+        training_overrides=SMALL_TRAINING,
+        progress=False,
+        added=evaluation_episodes(planned / "a"),
+    )
+    assert result.history
+
+
+def test_added_episodes_that_do_not_fit_are_refused_by_name(dataset, planned, tmp_path):
+    from mbrl_gym.evaluation import EvaluationConfig, evaluate, evaluation_episodes
+    from mbrl_gym.planning import planner_preset
+
+    def train(**kw):
+        return train_from_dataset(
+            dataset, model_overrides=SMALL_MODEL, training_overrides=SMALL_TRAINING, progress=False, **kw
+        )
+
+    with pytest.raises(ValueError, match="added_share is the share .* give them"):
+        train(added_share=0.5)
+    for share in (0.0, 1.0, float("nan")):
+        with pytest.raises(ValueError, match="strictly between 0 and 1"):
+            train(added=evaluation_episodes(planned / "a"), added_share=share)
+    with pytest.raises(ValueError, match=r"the added episodes \(evaluation .*b\) are 1: at least 2"):
+        train(added=evaluation_episodes(planned / "b"))
+    # Recorded at the planner's 0.01 s, not the dataset's 0.05 s: the model's step fits both, the windows would not.
+    planner = planner_preset("cartpole-swingup", n_particles=20, horizon_s=0.3, point_dt=0.1)
+    config = EvaluationConfig(task="cartpole-swingup", episodes=2, time_limit_s=0.2, n_threads=1)
+    evaluate(config, planner, out_dir=tmp_path / "fine", progress=False)
+    with pytest.raises(ValueError, match=r"step every 0.01 s and dataset .* every 0.05 s: .*evaluate --control-dt"):
+        train(added=evaluation_episodes(tmp_path / "fine"))
+
+
+def test_train_model_command_adds_evaluation_episodes(dataset, planned, tmp_path, capsys):
+    args = ["train-model", "--dataset", str(dataset), "--out", str(tmp_path / "cli"), "--updates", "10"]
+    args += ["--eval-every", "10", "--members", "2", "--hidden", "16", "--dt", "0.05", "--horizon", "2"]
+    added = ["--add-episodes", str(planned / "a"), str(planned / "b"), "--added-share", "0.5"]
+    assert main([*args, *added, "--no-progress", "--threads", "1"]) == 0
+    _, meta = load_model(tmp_path / "cli")
+    assert meta["added"]["share"] == 0.5 and meta["added"]["train_episodes"] + meta["added"]["test_episodes"] == 3
+    capsys.readouterr()
+    assert main([*args[:4], str(tmp_path / "other"), "--added-share", "0.5", "--threads", "1"]) == 2
+    assert "--added-share is the share of each batch from --add-episodes" in capsys.readouterr().err
