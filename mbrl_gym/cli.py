@@ -538,7 +538,9 @@ def _cmd_rank_plans(args: argparse.Namespace) -> int:
         where = (
             f"states of {args.episodes} x {args.time_limit_s:g} s planned with the {planned} model (scores {scores})"
         )
-    report = rank_plans(dynamics, data, config, n_states=args.states, seed=args.seed, n_threads=args.threads)
+    report = rank_plans(
+        dynamics, data, config, n_states=args.states, seed=args.seed, n_threads=args.threads, around=args.around
+    )
     s = report.summary
     print(
         f"{dynamics.task}, {s['n_states']} {where}, {config.n_particles} candidates each: "
@@ -549,14 +551,15 @@ def _cmd_rank_plans(args: argparse.Namespace) -> int:
     print(
         f"reward per step of the model's pick {s['true_picked']['mean']:.3f} (it promised "
         f"{s['predicted_picked']['mean']:.3f}); best candidate {s['true_best']['mean']:.3f}, all candidates "
-        f"{s['true_mean']['mean']:.3f} (means over states)"
+        f"{s['true_mean']['mean']:.3f}, the plan they were drawn around ({args.around}) {s['true_centre']['mean']:.3f} "
+        "(means over states)"
     )
     print(
         f"the model's error on the candidates: normalised MSE {s['candidate_mse']['median']:.3f} over the horizon, "
         f"{s['candidate_mse_last']['median']:.3f} at its end (median over states)"
     )
     if args.out:
-        states: dict[str, Any] = {"states_from": args.states_from}
+        states: dict[str, Any] = {"states_from": args.states_from, "around": args.around}
         if args.states_from == "dataset":
             states.update(dataset=args.dataset, split=args.split, snapshots=args.snapshots)
         else:
@@ -702,6 +705,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--snapshots", type=int, nargs="+", help="only these snapshots' episodes")
     p.add_argument("--states", type=int, default=50, help="dataset states checked")
     p.add_argument("--seed", type=int, default=0, help="seeds the states drawn and the candidates")
+    p.add_argument(
+        "--around",
+        choices=["middle", "taken"],
+        default="middle",
+        help="draw the candidates around the middle of the action bounds (a first replan) or the actions the "
+        "episode took next (a warm-started planner mid-episode)",
+    )
     _add_planner_flags(p, "--n-particles", "--noise-std", "--precision", "--uncertainty-penalty", "--reward-option")
     p.add_argument("--unit-pairs", action="store_true", help=UNIT_PAIRS_HELP + "; also for a model trained without")
     p.add_argument("--device", default="cpu", help="torch device of the model: cpu, cuda, cuda:N or auto")

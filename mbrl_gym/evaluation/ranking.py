@@ -62,6 +62,9 @@ class StateRanking:
             one, by the variance per observation entry of the model's training data (of the ranked states'
             episodes for a model that does not record it).
         candidate_mse_last: the same at the horizon's last step only.
+        true_centre: the simulator's mean reward per control step of the plan the candidates were drawn around
+            (with ``around="taken"`` the actions the episode took next; NaN unless the planner keeps its mean
+            among the candidates, ``PlannerConfig.keep_mean``).
     """
 
     episode: int
@@ -74,7 +77,11 @@ class StateRanking:
     predicted_picked: float
     candidate_mse: float
     candidate_mse_last: float
+    true_centre: float
 
+
+# The plans candidates can be drawn around (``rank_plans(around=...)``).
+_CENTRES = ("middle", "taken")
 
 # What the summary summarises: every measure of a state, not where it is.
 _MEASURES = tuple(f.name for f in fields(StateRanking) if f.name not in ("episode", "step"))
@@ -119,13 +126,15 @@ def rank_plans(
     seed: int = 0,
     task: str | None = None,
     n_threads: int | None = None,
+    around: str = "middle",
 ) -> PlanRanking:
     """Compare a model's ranking of the planner's candidate plans with the simulator's, at dataset states.
 
     At each of ``n_states`` states drawn uniformly from the dataset's steps, the planner built on
-    ``dynamics`` with ``config`` samples its first iteration's ``n_particles`` candidates around the middle
-    of the action bounds (as at an episode's first replan). The model scores them as the planner does
-    (``CEMPlanner.score``: member mean, discount, uncertainty penalty); the simulator, restored to the
+    ``dynamics`` with ``config`` samples its first iteration's ``n_particles`` candidates around a plan:
+    the middle of the action bounds (as at an episode's first replan), or the actions the episode took next
+    (as a warm-started planner mid-episode holds the plan it has been refining). The model scores them as the
+    planner does (``CEMPlanner.score``: member mean, discount, uncertainty penalty); the simulator, restored to the
     recorded state, steps each plan at the data's control step and sums the task's reward over the
     horizon. Both see the same control points, each through its own step's interpolation.
 
@@ -140,11 +149,17 @@ def rank_plans(
         task: the task whose simulator and reward to use; default the model's, else the dataset's (a model
             that names its task scores by that task's reward, so the two must agree).
         n_threads: MuJoCo threads of the simulator's rollouts (default the thread policy).
+        around: ``"middle"`` or ``"taken"``: the plan the candidates are drawn around. ``"taken"`` is the
+            episode's own actions at the plan's control points (the last action past the episode's end),
+            interpolated between them as every candidate is. At a planner's states these are what the
+            planner did next; at a dataset's, what the agent did.
 
     Raises:
         ValueError: a bound (simulator) dynamics, an empty dataset or one without states, a dataset of
-            another domain, or sizes that differ.
+            another domain, sizes that differ, or an unknown ``around``.
     """
+    if around not in _CENTRES:
+        raise ValueError(f"around must be one of {list(_CENTRES)}, got {around!r}")
     if dynamics.bound_to_env:
         raise ValueError(
             f"rank_plans checks a model against the simulator; {type(dynamics).__name__} is the simulator itself"
@@ -196,6 +211,8 @@ def rank_plans(
             CEMPlanner(dynamics, config, seed=seed),
             CEMPlanner(simulator, config.replace(precision="fp32", uncertainty_penalty=0.0), seed=seed),
             _observation_variance(dynamics, episodes),
+            around,
+            env.control_dt,  # the data's step where the dataset says it, dm_control's default where not
         )
         lengths = np.array([len(ep) for ep in episodes])
         rng = np.random.default_rng(seed)
@@ -285,6 +302,18 @@ class _Ranker:
     model_planner: CEMPlanner
     true_planner: CEMPlanner
     obs_var: np.ndarray
+    around: str
+    control_dt: float
+
+    def centre(self, episode: Episode, step: int) -> torch.Tensor:
+        """The plan ``[K, A]`` the candidates at ``episode``'s step ``step`` are drawn around."""
+        planner = self.model_planner
+        if self.around == "middle":
+            return planner.initial_points()
+        times_s = np.arange(planner.grid.n_points) * planner.config.point_dt
+        steps = np.minimum(step + np.round(times_s / self.control_dt).astype(int), len(episode.actions) - 1)
+        taken = torch.as_tensor(np.asarray(episode.actions)[steps], dtype=torch.float32)
+        return torch.maximum(torch.minimum(taken, planner.high), planner.low)
 
     def rank(self, episode: Episode, step: int) -> StateRanking:
         """The candidates drawn at ``episode``'s step ``step``, ranked by the model and by the simulator."""
@@ -293,7 +322,7 @@ class _Ranker:
         # The model starts from the observation the planner saw; the simulator from the state behind it
         # (a restored state's touch sensors can differ from the recorded ones, which came out of a step).
         observation = episode.observations[step]
-        points = self.model_planner.sample(self.model_planner.initial_points())
+        points = self.model_planner.sample(self.centre(episode, step))
         with torch.inference_mode():
             predicted_rollout = self.model_planner.rollout(self.dynamics.start_state(observation), points)
             true_rollout = self.true_planner.rollout(self.simulator.start_state(None), points)
@@ -330,6 +359,8 @@ class _Ranker:
             predicted_picked=float(predicted_rewards[picked].double().mean()),
             candidate_mse=candidate_mse,
             candidate_mse_last=candidate_mse_last,
+            # ``sample`` puts the centre first where the planner keeps its mean.
+            true_centre=float(true_per_step[0]) if self.model_planner.config.keep_mean and keep[0] else float("nan"),
         )
 
 

@@ -14,16 +14,18 @@ TASK = "cartpole-swingup"
 CONFIG = planner_preset(TASK, n_particles=24, horizon_s=0.2, point_dt=0.05)
 
 
-def random_dataset(task=TASK, n_episodes=2, steps=30, with_states=True, dt=0.01) -> EpisodeDataset:
-    """Random-action episodes at ``dt`` with the simulator state of every observation."""
+def random_dataset(task=TASK, n_episodes=2, steps=30, with_states=True, dt=0.01, constant=False) -> EpisodeDataset:
+    """Random-action episodes at ``dt`` with the simulator state of every observation (``constant``: one random
+    action held for each whole episode)."""
     env = make_dmc_env(task, control_timestep=dt)
     rng = np.random.default_rng(0)
     episodes = []
     for i in range(n_episodes):
         obs, _ = env.reset(seed=i)
         observations, states, actions, rewards = [obs], [env.get_state()], [], []
+        held = rng.uniform(-1, 1, env.action_space.shape).astype(np.float32)
         for _ in range(steps):
-            action = rng.uniform(-1, 1, env.action_space.shape).astype(np.float32)
+            action = held if constant else rng.uniform(-1, 1, env.action_space.shape).astype(np.float32)
             obs, reward, *_ = env.step(action)
             observations.append(obs), states.append(env.get_state()), actions.append(action), rewards.append(reward)
         episodes.append(
@@ -79,6 +81,29 @@ def test_a_coarser_model_step_is_compared_at_its_own_times():
         assert row.candidate_mse == pytest.approx(0.0, abs=1e-9)
         assert row.candidate_mse_last == pytest.approx(0.0, abs=1e-9)
         assert np.isnan(row.spearman)  # every candidate the same plan
+
+
+def test_candidates_around_the_taken_actions_start_from_what_the_episode_did():
+    # Each episode holds one action throughout, so the plan of the actions taken next is that action at every
+    # control point, and the simulator stepping it from a recorded state earns the rewards the episode recorded
+    # over the horizon (dm_control's reward; cartpole's planner reward is exact).
+    data = random_dataset(steps=60, constant=True)
+    horizon = round(CONFIG.horizon_s / data.info.control_dt)
+    report = rank_plans(ReplayedSimulator(data), data, CONFIG, n_states=8, n_threads=1, around="taken")
+    inside = [row for row in report.states if row.step + horizon <= 60]
+    assert inside
+    for row in inside:
+        recorded = data.episodes[row.episode].rewards[row.step : row.step + horizon]
+        assert row.true_centre == pytest.approx(float(np.mean(recorded)), abs=1e-6)
+        assert row.spearman == pytest.approx(1.0) and row.true_best >= row.true_centre
+    # Around the middle the centre is the zero plan, which the held actions are not.
+    middle = rank_plans(ReplayedSimulator(data), data, CONFIG, n_states=8, n_threads=1)
+    assert [r.step for r in middle.states] == [r.step for r in report.states]
+    assert any(abs(a.true_centre - b.true_centre) > 1e-3 for a, b in zip(middle.states, report.states, strict=True))
+    unkept = rank_plans(ReplayedSimulator(data), data, CONFIG.replace(keep_mean=False), n_states=2, n_threads=1)
+    assert all(np.isnan(row.true_centre) for row in unkept.states)
+    with pytest.raises(ValueError, match="around must be one of"):
+        rank_plans(ReplayedSimulator(data), data, CONFIG, around="mean")
 
 
 def test_spearman_closed_form():

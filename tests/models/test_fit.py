@@ -137,10 +137,13 @@ def test_rank_plans_command_ranks_a_trained_model_on_the_collected_states(datase
     assert record["states_from"] == "dataset" and record["split"] == "all"
     # At the states of the model's own planner: no dataset needed.
     own = ["rank-plans", "--model", str(tmp_path / "m"), "--states-from", "model", "--time-limit-s", "0.1"]
-    assert main([*own, "--states", "2", "--n-particles", "8", "--threads", "1", "--out", str(out)]) == 0
-    assert "planned with the learned model (scores" in capsys.readouterr().out
+    own_args = ["--states", "2", "--n-particles", "8", "--threads", "1", "--around", "taken", "--out", str(out)]
+    assert main([*own, *own_args]) == 0
+    printed = capsys.readouterr().out
+    assert "planned with the learned model (scores" in printed and "drawn around (taken)" in printed
     record = json.loads(out.read_text())
     assert record["states_from"] == "model" and record["time_limit_s"] == 0.1 and len(record["states"]) == 2
+    assert record["around"] == "taken" and all(s["true_centre"] == s["true_centre"] for s in record["states"])
     assert main(["rank-plans", "--model", str(tmp_path / "m"), "--threads", "1"]) != 0
     assert "--dataset is needed" in capsys.readouterr().err
     # The planner's objective reaches the ranking: cartpole's reward takes no options, and says so.
