@@ -55,7 +55,7 @@ from mbrl_gym.data.wrappers import derive_seed
 from mbrl_gym.envs.task_spec import TaskSpec, get_task_spec
 from mbrl_gym.models.checkpoint import load_model, model_bytes
 from mbrl_gym.models.config import ModelConfig
-from mbrl_gym.models.data import MixedWindowSampler, Trajectories, WindowSampler
+from mbrl_gym.models.data import MixedWindowSampler, Trajectories, mixed_training
 from mbrl_gym.models.ensemble import DynamicsEnsemble
 from mbrl_gym.models.trainer import FitResult, Trainer, evaluate_model
 from mbrl_gym.planning.learned import LearnedDynamics
@@ -450,11 +450,8 @@ class MPCAgent:
         own = self.own_episodes()
         if fraction is None or not given or not own:
             return None
-        k, horizon = self._action_substeps(), config.training.multi_step_horizon
-        device = resolve_device(config.training.device, "TrainingConfig.device")
-        shares = [1 - fraction, fraction]
-        sources, tests = [], []
-        for group, phase, share in ((given, 0, shares[0]), (own, len(given), shares[1])):
+        groups = []
+        for group, phase, share in ((given, 0, 1 - fraction), (own, len(given), fraction)):
             train = _trajectories(group, self.control_dt)
             test: Trajectories | None = train
             if block is not None:
@@ -462,11 +459,9 @@ class MPCAgent:
                     train, test = train.holdout_blocks(block, config.validation_every, first_phase=phase)
                 except ValueError:  # episodes too short for a held-out block at their phases: no validation share
                     test = None
-            sources.append(WindowSampler(train.subsample(k), horizon, device))
-            if test is not None:
-                tests.append((test, share))
-        total = sum(share for _, share in tests)
-        return MixedWindowSampler(sources, shares), [(test, share / total) for test, share in tests]
+            groups.append((train, test, share))
+        device = resolve_device(config.training.device, "TrainingConfig.device")
+        return mixed_training(groups, config.training.multi_step_horizon, device, substeps=self._action_substeps())
 
     def _fit_value(self, round_index: int, data: Trajectories) -> dict[str, float]:
         """Refit the terminal value on ``data`` (every episode, at the model's step) from the previous round's,

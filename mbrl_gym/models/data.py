@@ -270,3 +270,34 @@ class MixedWindowSampler:
             if count > 0
         ]
         return torch.cat([obs for obs, _ in parts], dim=1), torch.cat([act for _, act in parts], dim=1)
+
+
+def mixed_training(
+    groups: Sequence[tuple[Trajectories, Trajectories | None, float]],
+    horizon: int,
+    device: torch.device,
+    substeps: int = 1,
+) -> tuple[MixedWindowSampler, list[tuple[Trajectories, float]]]:
+    """Train on several groups of episodes at set shares, and validate on them weighted alike.
+
+    Args:
+        groups: per group its training trajectories, its held-out ones (None: nothing held out) and its share
+            of every batch (the shares > 0, summing to 1).
+        horizon: the windows' length in model steps (``TrainingConfig.multi_step_horizon``).
+        device: where the windows are drawn.
+        substeps: data steps per model step (the trajectories are subsampled to the model's step).
+
+    Returns:
+        The ``MixedWindowSampler`` and the ``Trainer``'s ``test_shares``: each held-out group weighted by its
+        share, renormalised over the groups that hold data out. Pooled, the larger group's held-out episodes
+        would outvote the other's and keep the model that ignores it.
+    """
+    shares = [share for _, _, share in groups]
+    sampler = MixedWindowSampler(
+        [WindowSampler(train.subsample(substeps), horizon, device) for train, _, _ in groups], shares
+    )
+    tests = [(test, share) for _, test, share in groups if test is not None]
+    if not tests:
+        raise ValueError("no group holds data out to validate on")
+    total = sum(share for _, share in tests)
+    return sampler, [(test, share / total) for test, share in tests]

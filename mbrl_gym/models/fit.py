@@ -11,7 +11,7 @@ from mbrl_gym.common.device import resolve_device
 from mbrl_gym.common.timesteps import multiple_of
 from mbrl_gym.envs.task_spec import TaskSpec, get_task_spec
 from mbrl_gym.models.config import MODEL_PRESETS, ModelKind, model_preset
-from mbrl_gym.models.data import MixedWindowSampler, Trajectories, WindowSampler
+from mbrl_gym.models.data import Trajectories, mixed_training
 from mbrl_gym.models.trainer import FitResult, Trainer
 
 if TYPE_CHECKING:
@@ -118,14 +118,12 @@ def train_from_dataset(
             k = multiple_of(model_config.dt, train_data.dt)
             assert k is not None  # the dataset's step was checked above
             device = resolve_device(training.device, "TrainingConfig.device")
-            sampler = MixedWindowSampler(
-                [
-                    WindowSampler(part.subsample(k), training.multi_step_horizon, device)
-                    for part in (train_data, extra_train)
-                ],
-                [1 - added_share, added_share],
+            sampler, test_shares = mixed_training(
+                [(train_data, test_data, 1 - added_share), (extra_train, extra_test, added_share)],
+                training.multi_step_horizon,
+                device,
+                substeps=k,
             )
-            test_shares = [(test_data, 1 - added_share), (extra_test, added_share)]
         # The pooled episodes give the data statistics (and the validation, where windows are drawn alike).
         train_data, test_data = _pooled(train_data, extra_train), _pooled(test_data, extra_test)
     trainer = Trainer(train_data, test_data, model_config, training, sampler=sampler, test_shares=test_shares)

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import torch
 
-from mbrl_gym.models import MixedWindowSampler, Trajectories, WindowSampler
+from mbrl_gym.models import MixedWindowSampler, Trajectories, WindowSampler, mixed_training
 
 
 def numbered(lengths):
@@ -71,3 +71,25 @@ def test_mixed_windows_refuse_fractions_that_are_not_a_split(fractions):
     sources = [constant(0.0), constant(1.0)]
     with pytest.raises(ValueError, match="fraction"):
         MixedWindowSampler(sources, fractions)
+
+
+def test_mixed_training_weights_the_validation_like_the_batch_over_the_groups_that_hold_data_out():
+    def filled(value, n_episodes, steps=8):
+        obs = [np.full((steps + 1, 1), value, np.float32) for _ in range(n_episodes)]
+        return Trajectories(obs, [np.zeros((steps, 1), np.float32) for _ in range(n_episodes)], 0.01)
+
+    first, second, third = filled(0.0, 3), filled(1.0, 1), filled(2.0, 2)
+    sampler, tests = mixed_training(
+        [(first, first, 0.5), (second, None, 0.3), (third, third, 0.2)], horizon=2, device=torch.device("cpu")
+    )
+    assert sampler.counts(10) == [5, 3, 2]
+    assert [test for test, _ in tests] == [first, third]  # the group without a held-out part is trained on only
+    assert [share for _, share in tests] == pytest.approx([0.5 / 0.7, 0.2 / 0.7])
+    # At a model step of two data steps every group is drawn at that step: an 8-step episode is 4 model steps,
+    # 3 windows of 2.
+    coarse, _ = mixed_training(
+        [(first, first, 0.5), (third, third, 0.5)], horizon=2, device=torch.device("cpu"), substeps=2
+    )
+    assert [len(source) for source in coarse.sources] == [3 * 3, 2 * 3]
+    with pytest.raises(ValueError, match="no group holds data out"):
+        mixed_training([(first, None, 0.5), (third, None, 0.5)], horizon=2, device=torch.device("cpu"))

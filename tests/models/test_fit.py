@@ -170,7 +170,7 @@ def planned(tmp_path_factory):
 def test_added_episodes_take_their_share_of_every_batch_and_of_the_validation(dataset, planned, tmp_path, monkeypatch):
     import numpy as np
 
-    import mbrl_gym.models.fit as fit
+    import mbrl_gym.models.data as model_data
     from mbrl_gym.data import load_episodes
     from mbrl_gym.evaluation import evaluation_episodes
     from mbrl_gym.models.data import Trajectories
@@ -179,12 +179,12 @@ def test_added_episodes_take_their_share_of_every_batch_and_of_the_validation(da
     added = evaluation_episodes(planned / "a", planned / "b")
     samplers = []
 
-    class Spy(fit.MixedWindowSampler):
+    class Spy(model_data.MixedWindowSampler):
         def __init__(self, sources, fractions):
             super().__init__(sources, fractions)
             samplers.append(self)
 
-    monkeypatch.setattr(fit, "MixedWindowSampler", Spy)
+    monkeypatch.setattr(model_data, "MixedWindowSampler", Spy)
     training = {**SMALL_TRAINING, "batch_size": 20}
     result = train_from_dataset(
         dataset,
