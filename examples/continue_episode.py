@@ -5,7 +5,8 @@ deterministic, so this reaches the state the evaluation was in; the script check
 then plans for ``--for-s`` seconds with the true model or a trained one and reports dm_control's reward over that
 stretch. It tells a state that is a dead end for the task from one that is a dead end only for the planner that
 led there: ball_in_cup's learned model leaves the ball lying on the floor, and the simulator's planner, put in
-its place, catches.
+its place, catches; the walker's learned models, put in the true-model planner's place mid-stride, let it fall.
+``--out`` keeps the stretch (observations, actions, dm_control's rewards) for a closer look.
 
     python examples/continue_episode.py --from runs/eval/ball_in_cup-catch-500eps-det-rim --seed 9 --at-s 1 \\
         --for-s 3 --model true --reward-option rim_path=1
@@ -14,6 +15,7 @@ its place, catches.
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import time
 from pathlib import Path
@@ -21,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from mbrl_gym.common.io import atomic_write_bytes
 from mbrl_gym.envs import make_dmc_env
 from mbrl_gym.envs.rewards import parse_reward_option
 from mbrl_gym.evaluation.runner import episode_trajectories
@@ -66,22 +69,31 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--model", default="true", help="'true' (the simulator) or a trained model.pt / run folder")
     parser.add_argument("--reward-option", type=reward_option, action="append", default=[], metavar="NAME=NUMBER")
     parser.add_argument("--n-particles", type=int, help="override the preset's candidates per replan")
+    parser.add_argument("--noise-std", type=float, help="override the preset's exploration noise (x action half-range)")
+    parser.add_argument("--uncertainty-penalty", type=float, help="members' mean return - lambda x their spread")
+    parser.add_argument("--elite-mean", action="store_true", help="execute the elite mean, not the best plan")
+    parser.add_argument("--out", type=Path, help="keep the stretch here (.npz: observations, actions, task_rewards)")
     args = parser.parse_args(argv)
 
     env, obs, task = replay_to(args.folder, args.seed, args.at_s)
     overrides: dict[str, Any] = {"reward_options": dict(args.reward_option)}
-    if args.n_particles is not None:
-        overrides["n_particles"] = args.n_particles
+    for name in ("n_particles", "noise_std", "uncertainty_penalty"):
+        if getattr(args, name) is not None:
+            overrides[name] = getattr(args, name)
+    if args.elite_mean:
+        overrides["argmax"] = False
     config = planner_preset(task, **overrides)
     if args.model == "true":
         policy = true_model_policy(env, config, seed=args.seed, n_threads=1)
     else:
         policy = learned_model_policy(args.model, config, task=task, control_dt=env.control_dt, seed=args.seed)
-    task_rewards = []
+    observations, actions, task_rewards = [obs], [], []
     start = time.perf_counter()
     for _ in range(int(round(args.for_s / env.control_dt))):
         action, _ = policy.predict(obs, deterministic=True)
         obs, _, terminated, truncated, info = env.step(action)
+        observations.append(obs)
+        actions.append(action)
         task_rewards.append(info["task_reward"])
         if terminated or truncated:
             break
@@ -94,6 +106,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "steps": int(rewards.size),
         "wall_s": time.perf_counter() - start,
     }
+    if args.out is not None:
+        buffer = io.BytesIO()
+        np.savez(buffer, observations=np.asarray(observations), actions=np.asarray(actions), task_rewards=rewards)
+        atomic_write_bytes(args.out, buffer.getvalue())
     print(
         f"{task}, seed {args.seed}, taken over at {args.at_s:g} s by the {args.model} model for {result['steps']} "
         f"steps: dm_control's reward x 1000 / steps {result['score']:.1f}, first full reward after "

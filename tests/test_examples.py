@@ -213,6 +213,11 @@ def test_continue_episode(tmp_path):
     taken = ["--from", str(out), "--seed", "3", "--at-s", "0.1", "--for-s", "0.05", "--n-particles", "8"]
     result = example.main(taken)
     assert result["steps"] == 5 and 0 <= result["score"] <= 1000
+    # The stretch kept: six observations from the take-over on, five actions, the rewards the score averages.
+    kept = example.main([*taken, "--noise-std", "0.3", "--elite-mean", "--out", str(tmp_path / "stretch.npz")])
+    stretch = np.load(tmp_path / "stretch.npz")
+    assert stretch["observations"].shape == (6, 5) and stretch["actions"].shape == (5, 1)
+    assert 1000 * stretch["task_rewards"].mean() == pytest.approx(kept["score"])
     # The replay reaches the evaluation's own state: its observation there is the recorded one.
     env, obs, task = example.replay_to(out, 3, 0.1)
     from mbrl_gym.evaluation.runner import episode_trajectories
