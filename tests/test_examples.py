@@ -34,6 +34,7 @@ def test_every_example_has_a_smoke_test():
     tested = {"mpc_true_model", "collect_dataset", "train_and_plan", "model_learning_wrapper", "dyna_learned_env"}
     tested |= {"terminal_value_cartpole", "distill_cartpole", "uncertainty_penalty_cartpole", "compare_learning_runs"}
     tested |= {"distill_refit", "random_episode_coverage", "ball_in_cup_reward_map", "continue_episode"}
+    tested |= {"train_on_planner_queries"}
     scripts = {p.stem for p in EXAMPLES.glob("*.py") if not p.stem.startswith("torchrl_")}
     assert scripts <= tested, f"examples without a smoke test: {sorted(scripts - tested)}"
 
@@ -231,3 +232,35 @@ def test_continue_episode(tmp_path):
     assert example.reward_option("rim_path=1") == ("rim_path", 1.0)
     with pytest.raises(argparse.ArgumentTypeError, match="expected NAME=NUMBER"):
         example.reward_option("rim_path")
+
+
+def test_train_on_planner_queries(tmp_path):
+    from mbrl_gym.cli import main
+    from mbrl_gym.envs import make_dmc_env
+    from mbrl_gym.evaluation.runner import episode_trajectories
+
+    out = tmp_path / "eval"
+    flags = ["--time-limit-s", "0.2", "--n-particles", "8", "--no-progress", "--threads", "1", "--out", str(out)]
+    assert main(["evaluate", "--task", "cartpole-swingup", "--episodes", "2", "--seed", "3", *flags]) == 0
+    example = load_example("train_on_planner_queries")
+    queries = example.planner_queries([out], [4], every=5, per_state=3)
+    # Steps 0, 5, ..., 15 of the 20-step episode, three candidates each: the planner's horizon from each state.
+    assert len(queries) == 12 and all(len(e) == 125 for e in queries)
+    assert queries.info.task == "cartpole-swingup" and queries.info.control_dt == 0.01
+    # The first candidate at a state is the centre, the actions the episode took next at the control points: the
+    # simulator stepping it from the recorded state starts where the episode does.
+    recorded = episode_trajectories(out)[4]
+    env = make_dmc_env("cartpole-swingup", control_timestep=0.01)
+    obs, _ = env.reset(seed=4)
+    np.testing.assert_allclose(queries[0].observations[0], recorded.observations[0], atol=1e-6)
+    np.testing.assert_allclose(queries[0].actions[0], recorded.actions[0], atol=1e-6)
+    first, *_ = env.step(queries[0].actions[0])
+    np.testing.assert_allclose(queries[0].observations[1], first, atol=1e-5)
+    env.close()
+    with pytest.raises(ValueError, match="no kept trajectory of environment seeds"):
+        example.planner_queries([out], [9], every=5, per_state=3)
+    # The whole script: a tiny dataset, the queries of both episodes beside it, a few updates.
+    load_example("collect_dataset").main([*TINY_COLLECT, "--out", str(tmp_path / "collect"), "--no-progress"])
+    args = ["--dataset", str(tmp_path / "collect"), "--from", str(out), "--seeds", "3", "4", "--every", "10"]
+    result = example.main([*args, "--per-state", "2", "--updates", "4", "--out", str(tmp_path / "m"), "--threads", "1"])
+    assert result["queries"] == 8 and Path(result["model"]).is_file()
