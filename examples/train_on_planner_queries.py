@@ -8,9 +8,9 @@ trains the task's Table 1 model on them beside a collected dataset, each a share
 states, so this is a diagnostic of what the model lacks, not an agent's data.
 
     python examples/train_on_planner_queries.py --dataset runs/collect/walker-walk-sac-repeat4-10s-seed0 \\
-        --from runs/eval/walker-walk-true-10s-seeds10-14 runs/eval/walker-walk-true-10s-seeds15-19 \\
-        --seeds 10 11 12 13 15 17 18 19 --every 10 --per-state 8 --share 0.5 \\
-        --out runs/models/walker-walk-det-plus-candidates-share05 --threads 2
+        --from runs/eval/walker-walk-true-3s-seeds10-19 runs/eval/walker-walk-true-2s-seeds20-39 \\
+        --seeds $(seq 10 39) --every 3 --per-state 8 --share 0.5 --updates 12000 \\
+        --out runs/models/walker-walk-det-plus-early-candidates --threads 2
 """
 
 from __future__ import annotations
