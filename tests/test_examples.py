@@ -256,6 +256,16 @@ def test_train_on_planner_queries(tmp_path):
     np.testing.assert_allclose(queries[0].actions[0], recorded.actions[0], atol=1e-6)
     first, *_ = env.step(queries[0].actions[0])
     np.testing.assert_allclose(queries[0].observations[1], first, atol=1e-5)
+    # A query away from the start, not the centre, is what an agent gets through the Gym API alone: the same
+    # seeded reset, the episode's own actions to step 5, then the candidate's actions, stepped one by one.
+    branch = queries[4]
+    env.reset(seed=4)
+    for action in recorded.actions[:5]:
+        env.step(action)
+    stepped = [env.step(action) for action in branch.actions]
+    np.testing.assert_allclose(branch.observations[1:], np.stack([s[0] for s in stepped]), atol=1e-5)
+    np.testing.assert_allclose(branch.rewards, np.array([s[1] for s in stepped]), atol=1e-5)
+    assert not np.allclose(branch.actions, queries[3].actions)  # a push away from the centre, not the plan itself
     env.close()
     with pytest.raises(ValueError, match="no kept trajectory of environment seeds"):
         example.planner_queries([out], [9], every=5, per_state=3)
