@@ -4,8 +4,11 @@ A planner queries its model on candidates: plans drawn around the one it holds, 
 any the data took. At states of evaluated episodes this rolls out, in the simulator, the candidates the planner
 draws around the plan the episode executed next (Table 1's sampling, ``rank-plans --around taken``'s centre), and
 trains the task's Table 1 model on them beside a collected dataset, each a share of every batch
-(``train_from_dataset(added=..., added_share=...)``). The candidates come from a simulator restored to recorded
-states, so this is a diagnostic of what the model lacks, not an agent's data.
+(``train_from_dataset(added=..., added_share=...)``). Each query starts from a state the evaluated episode
+reached: the same as a seeded reset, that episode's own actions to the state, then the candidate's actions, all
+through the Gym API (tests/test_examples.py checks it). From the true-model planner's episodes that is an oracle's
+data, a diagnostic of what the model lacks; from the learned-model planner's own episodes (``evaluate --model``
+a learned one) it is a round of DAgger-like data an agent with a seeded, repeatable simulator can gather itself.
 
     python examples/train_on_planner_queries.py --dataset runs/collect/walker-walk-sac-repeat4-10s-seed0 \\
         --from runs/eval/walker-walk-true-3s-seeds10-19 runs/eval/walker-walk-true-2s-seeds20-39 \\
