@@ -47,8 +47,16 @@ def planner_queries(
     info = evaluation_episodes(*folders).info
     assert info.task is not None and info.control_dt is not None  # evaluation_episodes reads both from config.json
     trajectories: dict[int, Episode] = {}
+    found_in: dict[int, Path] = {}
     for folder in folders:
-        trajectories.update(episode_trajectories(folder))
+        for episode_seed, episode in episode_trajectories(folder).items():
+            if episode_seed in found_in:
+                # Rounds of own episodes each need fresh starts; a second episode of a seed would hide the first.
+                raise ValueError(
+                    f"environment seed {episode_seed} has episodes in both {found_in[episode_seed]} and {folder}: "
+                    "give each round's `evaluate` its own seeds (--seed)"
+                )
+            trajectories[episode_seed], found_in[episode_seed] = episode, folder
     missing = sorted(set(seeds) - set(trajectories))
     if missing:
         raise ValueError(f"no kept trajectory of environment seeds {missing} in {[str(f) for f in folders]}")

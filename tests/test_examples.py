@@ -269,6 +269,8 @@ def test_train_on_planner_queries(tmp_path):
     env.close()
     with pytest.raises(ValueError, match="no kept trajectory of environment seeds"):
         example.planner_queries([out], [9], every=5, per_state=3)
+    with pytest.raises(ValueError, match="environment seed 3 has episodes in both"):
+        example.planner_queries([out, out], [3], every=5, per_state=3)
     # The whole script: a tiny dataset, the queries of both episodes beside it, a few updates.
     load_example("collect_dataset").main([*TINY_COLLECT, "--out", str(tmp_path / "collect"), "--no-progress"])
     args = ["--dataset", str(tmp_path / "collect"), "--from", str(out), "--seeds", "3", "4", "--every", "10"]
